@@ -1,0 +1,39 @@
+# Set-up and entry points. `make demo` and `make test` each build .venv when it is missing.
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.lprbench-installed
+
+.PHONY: demo test test-slow bench clean-venv
+
+$(STAMP): pyproject.toml requirements.txt
+	@$(MAKE) --no-print-directory system-deps
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	# torch and torchvision first and pinned, so that no other package can make pip resolve another torch.
+	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
+	$(PY) -m pip install -q -r requirements.txt
+	$(PY) -m pip install -q --no-deps -e .
+	@touch $(STAMP)
+
+# open3d needs libusb-1.0 at import time.
+.PHONY: system-deps
+system-deps:
+	@if ! ldconfig -p | grep -q libusb-1.0.so.0; then \
+	  if [ "$$(id -u)" = 0 ]; then apt-get update -qq && apt-get install -y -qq libusb-1.0-0; \
+	  else echo "open3d needs libusb-1.0: run  sudo apt-get install -y libusb-1.0-0"; exit 1; fi; \
+	fi
+
+demo: $(STAMP)
+	$(VENV)/bin/lprbench demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow
+
+bench: $(STAMP)
+	$(PY) -m pytest -q -s -m benchmark tests/benchmarks
+
+clean-venv:
+	rm -rf $(VENV)
