@@ -22,7 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="examples:\n"
         "  lprbench info 'synth:town?sessions=3&sensor=os2-128&seed=0'\n"
         "  lprbench simulate --format helipr-ouster --sessions 2 --seed 0 --out /tmp/HeLiPR\n"
-        "  lprbench info '/data/HeLiPR:ouster?sessions=Roundabout01,Roundabout02' --json\n"
+        "  lprbench info 'helipr:/data/HeLiPR:ouster?sessions=Roundabout01,Roundabout02' --json\n"
         "\nrun `lprbench COMMAND --help` for a command's options and examples.",
     )
     parser.add_argument("--version", action="version", version=f"lprbench {__version__}")

@@ -85,6 +85,7 @@ class Session(abc.ABC):
     poses: np.ndarray  # (S, 4, 4) float64
     dropped_scans: int = 0  # scans dropped because no pose lay within the association tolerance
     source: str = ""  # folder (or synthetic spec) it was read from
+    params: Mapping = {}  # the adapter's reading parameters (extrinsics, association), recorded in the manifest
 
     def __len__(self) -> int:
         return len(self.timestamps)

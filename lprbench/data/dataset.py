@@ -1,0 +1,178 @@
+"""load_dataset: a spec -> sessions, their place-recognition samples (Frames), a manifest and its hash.
+
+The manifest records every parameter that shapes the samples and, per session, what was read (scan counts,
+keyframe ids, digests of the timestamps and poses). It describes content, not where it lies: folder paths are
+left out so that a moved dataset keeps its hash (`Dataset.spec` and `Session.source` say where).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from lprbench.data.frames import REFERENCES, Frames, SubmapParams
+from lprbench.data.spec import Spec, check_options, choice_option, float_option, get_adapter, parse_spec
+from lprbench.data.types import Session
+from lprbench.errors import DataError, UsageError
+
+MANIFEST_VERSION = 1
+
+# Sparse sensors are accumulated into submaps by default, as the ImLPR paper does for HeLiPR-V and NCLT.
+ACCUMULATED_SENSORS = frozenset({"vlp-16", "hdl-32e"})
+
+
+@dataclass(frozen=True)
+class DataParams:
+    """The effective parameters of the samples (written into the manifest)."""
+
+    keyframe_distance: float = 3.0  # m, 3-D
+    submap_window: float = 5.0  # s, trailing window [t - W, t]
+    submap_reference: str = "keyframe"  # keyframe | first | middle | last
+    stationary_threshold: float = 0.1  # m since the last scan taken into a submap
+    voxel_size: float = 0.0  # m, submaps only, 0 = off
+    accumulate: bool = False  # submaps (True) or single scans
+
+    def submap(self) -> SubmapParams:
+        return SubmapParams(self.submap_window, self.submap_reference, self.stationary_threshold, self.voxel_size)
+
+
+class Dataset:
+    """Sessions of one dataset spec and their samples; see load_dataset."""
+
+    def __init__(self, spec: str, name: str, params: DataParams, sessions: list[Session], frames: list[Frames],
+                 manifest: dict):
+        self.spec = spec
+        self.name = name
+        self.params = params
+        self.sessions = sessions
+        self.frames = frames
+        self.manifest = manifest
+        self.hash = manifest_hash(manifest)
+
+    def __repr__(self) -> str:
+        return f"Dataset({self.name!r}, {len(self.sessions)} sessions, hash {self.hash[:12]})"
+
+
+def load_dataset(spec: str) -> Dataset:
+    """Open the sessions of a spec and select their keyframes; scans are read later, on demand."""
+    parsed = parse_spec(spec)
+    adapter = get_adapter(parsed.dataset)
+    check_options(parsed, adapter.OPTIONS)
+    requested, accumulate = requested_params(parsed)  # bad values fail before any file is read
+    adapter_names = set(adapter.OPTIONS)
+    sessions = adapter.open_sessions(parsed.location, {k: v for k, v in parsed.options.items() if k in adapter_names})
+    if not sessions:
+        raise DataError(parsed.location, "no session found")
+    names = [s.name for s in sessions]
+    if len(set(names)) != len(names):
+        raise UsageError(f"dataset spec {spec!r} names a session twice")
+    for s in sessions:
+        _check_session(s)
+    params = replace(requested, accumulate=resolve_accumulate(parsed, accumulate, sessions))
+    if params.voxel_size > 0 and not params.accumulate:
+        raise UsageError("option voxel applies to submaps only (single scans keep every point for ring-mode "
+                         "range images); add accumulate=on or drop voxel")
+    frames = [Frames(s, params.keyframe_distance, params.accumulate, params.submap()) for s in sessions]
+    return Dataset(spec, dataset_name(parsed, sessions), params, sessions, frames,
+                   build_manifest(parsed, params, frames))
+
+
+def requested_params(spec: Spec) -> tuple[DataParams, str]:
+    """The generic options of a spec, with defaults, and the accumulate mode (on | off | auto)."""
+    o = spec.options
+    params = DataParams(
+        keyframe_distance=float_option(o, "keyframe", 3.0),
+        submap_window=float_option(o, "window", 5.0),
+        submap_reference=choice_option(o, "reference", "keyframe", REFERENCES),
+        stationary_threshold=float_option(o, "stationary", 0.1),
+        voxel_size=float_option(o, "voxel", 0.0),
+    )
+    return params, choice_option(o, "accumulate", "auto", ("on", "off", "auto"))
+
+
+def resolve_accumulate(spec: Spec, mode: str, sessions: list[Session]) -> bool:
+    """on / off as asked; auto = submaps for the sparse sensors (ACCUMULATED_SENSORS)."""
+    if mode != "auto":
+        return mode == "on"
+    defaults = {s.sensor in ACCUMULATED_SENSORS for s in sessions}
+    if len(defaults) > 1:
+        raise UsageError(f"dataset spec {spec.text!r}: its sessions mix sensors; set accumulate=on or off")
+    return defaults.pop()
+
+
+def _check_session(s: Session) -> None:
+    """The data-model invariants every adapter must meet; a violation is bad data named by its source."""
+    t = np.asarray(s.timestamps)
+    if t.ndim != 1 or not len(t):
+        raise DataError(s.source or s.name, "session has no scans")
+    if np.asarray(s.poses).shape != (len(t), 4, 4):
+        raise DataError(s.source or s.name, f"{len(t)} timestamps but poses of shape {np.shape(s.poses)}")
+    if not (np.diff(t) > 0).all():
+        i = int(np.flatnonzero(~(np.diff(t) > 0))[0]) + 1
+        raise DataError(s.source or s.name, f"scan timestamps are not increasing at scan {i} ({s.scan_id(i)})")
+    if not np.isfinite(s.poses).all():
+        raise DataError(s.source or s.name, "poses hold NaN or inf")
+
+
+def dataset_name(spec: Spec, sessions: list[Session]) -> str:
+    """Short filesystem-safe name: dataset, then the place (or the session, when there is only one), then the
+    HeLiPR sensor as the paper labels it (-O, -V), or a synthetic world's sensor unless it is the default
+    os2-128: helipr-Roundabout-O, helipr-Town01-V, mulran-DCC, nclt-campus, synth-town, synth-town-vlp-16."""
+    places = sorted({s.place for s in sessions})
+    what = sessions[0].name if len(sessions) == 1 and spec.dataset != "synth" else "+".join(places)
+    if spec.dataset == "helipr":
+        suffix = {"helipr-ouster": "-O", "helipr-velodyne": "-V"}[sessions[0].format]
+    elif spec.dataset == "synth" and sessions[0].sensor != "os2-128":
+        suffix = f"-{sessions[0].sensor}"
+    else:
+        suffix = ""
+    return re.sub(r"[^A-Za-z0-9._+-]+", "_", f"{spec.dataset}-{what}{suffix}")
+
+
+def _digest(array: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(array, dtype=np.float64).tobytes()).hexdigest()
+
+
+def build_manifest(spec: Spec, params: DataParams, frames: list[Frames]) -> dict:
+    sessions = []
+    for f in frames:
+        s = f.session
+        sessions.append({
+            "name": s.name,
+            "place": s.place,
+            "sensor": s.sensor,
+            "format": s.format,
+            "pose_frame": s.pose_frame,
+            "fields": list(s.fields),
+            "scans": len(s),
+            "dropped_scans": int(s.dropped_scans),
+            "first_scan": s.scan_id(0),
+            "last_scan": s.scan_id(len(s) - 1),
+            "timestamps_sha256": _digest(s.timestamps),
+            "poses_sha256": _digest(s.poses),
+            # adapters that read files record their effective reading parameters (pose file, extrinsic, ...)
+            "adapter_params": dict(s.params),
+            "keyframes": len(f),
+            "keyframe_ids": [f.id(k) for k in range(len(f))],
+            "references_sha256": _digest(f.references),
+        })
+    return {
+        "manifest_version": MANIFEST_VERSION,
+        "dataset": spec.dataset,
+        "options": dict(sorted(spec.options.items())),
+        "params": asdict(params),
+        "sessions": sessions,
+    }
+
+
+def canonical_json(obj) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+
+
+def manifest_hash(manifest: dict) -> str:
+    """sha256 hex of the canonical JSON (sorted keys, no spaces) of a manifest."""
+    return hashlib.sha256(canonical_json(manifest).encode("ascii")).hexdigest()

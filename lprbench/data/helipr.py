@@ -1,0 +1,138 @@
+"""HeLiPR: Ouster OS2-128 ("O", 26-byte records) and Velodyne VLP-16C ("V", 22-byte records).
+
+Layout of a sequence folder: ``<Seq>/LiDAR/{Ouster,Velodyne}/<timestamp_ns>.bin``,
+``<Seq>/LiDAR_GT/global_<Sensor>_gt.txt`` (poses in one frame shared by all sequences of a place, which
+inter-session positives need) or ``<Seq>/LiDAR_GT/<Sensor>_gt.txt`` (a frame of that sequence alone), and an
+optional ``<Seq>/stamp.csv``. Ground-truth rows: ``timestamp_ns x y z qx qy qz qw``, the pose of that LiDAR.
+
+Specs: ``helipr:/data/HeLiPR/Roundabout01:ouster`` (one sequence) or
+``helipr:/data/HeLiPR:velodyne?sessions=Roundabout01,Roundabout02``. The sensor suffix defaults to ouster.
+The place of a sequence is its name without the trailing digits (Roundabout01 -> Roundabout).
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from pathlib import Path
+
+import numpy as np
+
+from lprbench.data.folders import sequence_folders
+from lprbench.data.formats import RECORD_SIZES
+from lprbench.data.poses import (ASSOCIATION_OPTIONS, Association, check_time_order, make_poses,
+                                 quaternion_to_rotation, read_table)
+from lprbench.data.scanfile import FileSession, check_stamp_file, columns, list_scans, valid_points
+from lprbench.data.spec import choice_option, list_option
+from lprbench.data.types import FORMAT_SENSOR, Scan
+from lprbench.errors import DataError, UsageError, choices_message
+
+log = logging.getLogger("lprbench.data.helipr")
+
+# sensor suffix of the spec -> (folder and ground-truth name, format)
+SENSORS = {"ouster": ("Ouster", "helipr-ouster"), "velodyne": ("Velodyne", "helipr-velodyne")}
+
+OPTIONS = {
+    "sessions": "comma-separated sequence names under the location folder, e.g. Roundabout01,Roundabout02",
+    "poses": "global | local: global_<Sensor>_gt.txt (shared by the sessions of a place; default, falling back "
+             "to local with a warning) or <Sensor>_gt.txt (one frame per session: no inter-session pairs)",
+    **ASSOCIATION_OPTIONS,
+}
+
+
+def open_sessions(location: str, options: dict[str, str]) -> list["HeliprSession"]:
+    path, sensor = _split_sensor(location)
+    folder_name, fmt = SENSORS[sensor]
+    association = Association.from_options(options, "nearest")
+    poses = choice_option(options, "poses", "global", ("global", "local"))
+    folders = sequence_folders("helipr", Path(path), list_option(options, "sessions"),
+                               lambda f: (f / "LiDAR").is_dir(),
+                               "LiDAR/Ouster/ or LiDAR/Velodyne/ scan folders and LiDAR_GT/")
+    return [HeliprSession(f, folder_name, fmt, poses, association) for f in folders]
+
+
+def _split_sensor(location: str) -> tuple[str, str]:
+    """``/data/HeLiPR/Roundabout01:ouster`` -> (path, "ouster"); a path without a suffix reads the Ouster."""
+    path, sep, tail = location.rpartition(":")
+    if not sep or "/" in tail or "\\" in tail:
+        return location, "ouster"
+    sensor = tail.lower()
+    if sensor not in SENSORS:
+        raise UsageError(choices_message("HeLiPR sensor", tail, SENSORS)
+                         + f" (in {location!r}; Avia and Aeva are not read by lprbench)")
+    return path, sensor
+
+
+def place_of(sequence: str) -> str:
+    """Roundabout01 -> Roundabout: the sequences of one place share the global ground-truth frame."""
+    return re.sub(r"\d+$", "", sequence) or sequence
+
+
+class HeliprSession(FileSession):
+    """One HeLiPR sequence seen by one LiDAR. Points are in that LiDAR's frame; poses map them to the world."""
+
+    def __init__(self, folder: Path, sensor_folder: str, fmt: str, pose_choice: str, association: Association):
+        scan_folder = folder / "LiDAR" / sensor_folder
+        if not scan_folder.is_dir():
+            others = [s for s, _ in SENSORS.values() if (folder / "LiDAR" / s).is_dir()]
+            hint = f"; found LiDAR/{others[0]}: use the suffix :{others[0].lower()}" if others else ""
+            raise DataError(scan_folder, f"no {sensor_folder} scan folder{hint}")
+        self.name = folder.name
+        self.place = place_of(folder.name)
+        self.format = fmt
+        self.sensor = FORMAT_SENSOR[fmt]
+        self.record_format = fmt
+        self.fields = ("intensity", "reflectivity", "ring", "time") if fmt == "helipr-ouster" \
+            else ("intensity", "ring", "time")
+        self.source = str(folder)
+        pose_file, self.pose_frame = self._pose_file(folder, sensor_folder, pose_choice)
+        stamps, files = list_scans(scan_folder)
+        check_stamp_file(folder / "stamp.csv", sensor_folder, stamps, scan_folder)
+        times, poses = read_gt(pose_file)
+        self.attach_poses(stamps, files, 1e-9, times, poses, association, pose_file)
+        self.params = {"pose_file": pose_file.name, "association": association.method,
+                       "tolerance_s": association.tolerance}
+
+    def _pose_file(self, folder: Path, sensor_folder: str, choice: str) -> tuple[Path, str]:
+        gt = folder / "LiDAR_GT"
+        global_file, local_file = gt / f"global_{sensor_folder}_gt.txt", gt / f"{sensor_folder}_gt.txt"
+        if choice == "global":
+            if global_file.is_file():
+                return global_file, f"helipr:{self.place}:global_{sensor_folder}"
+            if not local_file.is_file():
+                raise DataError(gt, f"neither global_{sensor_folder}_gt.txt nor {sensor_folder}_gt.txt found")
+            log.warning("%s: no global_%s_gt.txt; using %s, whose frame is this sequence's own, so it cannot be "
+                        "paired with other sessions", gt, sensor_folder, local_file.name)
+        elif not local_file.is_file():
+            raise DataError(local_file, "ground-truth file not found (poses=local)")
+        return local_file, f"helipr:{self.name}:{sensor_folder}"
+
+    def load(self, i: int) -> Scan:
+        rec = self.records(i)
+        xyz = columns(rec, "x", 3)
+        intensity = rec["intensity"].astype(np.float32)
+        if self.format == "helipr-ouster":
+            time = rec["t"].astype(np.float32) * np.float32(1e-9)  # ns offset within the scan -> s
+            fields = {"intensity": intensity, "reflectivity": rec["reflectivity"].copy(),
+                      "ring": rec["ring"].copy(), "time": time}
+            keep = valid_points(self.files[i], RECORD_SIZES[self.format], xyz, intensity)
+        else:
+            time = rec["time"].astype(np.float32)  # already seconds
+            fields = {"intensity": intensity, "ring": rec["ring"].copy(), "time": time}
+            keep = valid_points(self.files[i], RECORD_SIZES[self.format], xyz, intensity, time)
+        scan = Scan(xyz, fields, float(self.timestamps[i]), self.sensor, self.format)
+        return scan if keep is None else scan.select(keep)
+
+
+def read_gt(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A HeLiPR ground-truth file: (times in s, (P, 4, 4) poses). Quaternions must be non-zero."""
+    values, lines = read_table(path, 8, delimiter=None, what="HeLiPR ground-truth file", stamp_unit=1e-9)
+    if not np.isfinite(values).all():
+        row = int(np.flatnonzero(~np.isfinite(values).all(axis=1))[0])
+        raise DataError(path, "NaN or inf in a pose row", line=int(lines[row]))
+    norms = np.linalg.norm(values[:, 4:8], axis=1)
+    if (norms < 1e-6).any():
+        raise DataError(path, "quaternion (qx qy qz qw) is zero", line=int(lines[np.flatnonzero(norms < 1e-6)[0]]))
+    times = values[:, 0]
+    check_time_order(path, times, lines)
+    return times, make_poses(quaternion_to_rotation(values[:, 4:8]), values[:, 1:4])

@@ -1,0 +1,89 @@
+"""The synthetic world as a dataset: ``synth:town?sessions=3&sensor=os2-128&seed=0&duration=300``.
+
+Sessions of a procedural town (lprbench.sim) served in memory: nothing is written, and a scan is ray cast only
+when it is loaded (keyframes, typically). Each session looks exactly like the dataset whose sensor it uses
+would after reading the files `lprbench simulate` writes: the same format name, per-point fields, dtypes,
+point order and quantisation (e.g. os1-64 sessions are `mulran`, with ring = index mod 64; hdl-32e sessions
+are `nclt`, 5 mm coordinates, named by date), and poses of the sensor in the town's frame, which every
+session of the town shares.
+"""
+
+from __future__ import annotations
+
+from lprbench.data.poses import stamps_to_seconds
+from lprbench.data.spec import choice_option, float_option
+from lprbench.data.types import Scan, Session
+from lprbench.errors import UsageError, choices_message
+from lprbench.sensors import SENSORS
+from lprbench.sim.records import FORMAT_FIELDS, SENSOR_FORMAT, encode, to_scan
+from lprbench.sim.world import World, WorldConfig, get_world
+
+LOCATIONS = ("town",)
+
+OPTIONS = {
+    "sessions": "number of sessions driven through the town, default 3",
+    "sensor": "os2-128 | vlp-16 | os1-64 | hdl-32e, default os2-128 (sessions then read as helipr-ouster, "
+              "helipr-velodyne, mulran or nclt)",
+    "seed": "integer seed of the town, routes, scene changes and noise, default 0",
+    "duration": "seconds per session (10 scans a second), default 300; the intra-session protocol needs "
+                "several minutes (it skips the first 90 s and excludes the 60 s before each query)",
+}
+
+DEFAULT_DURATION = 300.0
+
+
+def open_sessions(location: str, options: dict[str, str]) -> list["SynthSession"]:
+    if location not in LOCATIONS:
+        raise UsageError(choices_message("synthetic world", location, LOCATIONS))
+    config = WorldConfig(
+        seed=_int_option(options, "seed", 0, minimum=0),
+        sessions=_int_option(options, "sessions", 3, minimum=1),
+        sensor=choice_option(options, "sensor", "os2-128", SENSORS),
+        duration=float_option(options, "duration", DEFAULT_DURATION, minimum=1.0),
+    )
+    world = get_world(config)
+    source = (f"synth:{location}?sessions={config.sessions}&sensor={config.sensor}&seed={config.seed}"
+              f"&duration={config.duration:g}")
+    return [SynthSession(world, k, source) for k in range(config.sessions)]
+
+
+def _int_option(options: dict[str, str], key: str, default: int, *, minimum: int) -> int:
+    raw = options.get(key)
+    if raw is None:
+        return default
+    try:
+        value = int(raw)
+    except ValueError:
+        raise UsageError(f"option {key}={raw!r}: not an integer") from None
+    if value < minimum:
+        raise UsageError(f"option {key}={raw!r}: must be at least {minimum}")
+    return value
+
+
+class SynthSession(Session):
+    """Session `index` of a synthetic world; scans are rendered on load."""
+
+    def __init__(self, world: World, index: int, source: str):
+        self.world = world
+        self.index = index
+        self.sensor = world.sensor.name
+        self.format = SENSOR_FORMAT[self.sensor]
+        self.name = world.session_name(index, self.format)
+        self.place = "town"
+        self.pose_frame = f"synth:town:seed={world.config.seed}"
+        self.fields = FORMAT_FIELDS[self.format]
+        self.source = source
+        self.timestamps = stamps_to_seconds(world.timestamps_ns(index), 1e-9)
+        self._file_stamps = world.file_stamps(index, self.format)
+        self.poses = world.sensor_poses(index)
+        self.dropped_scans = 0
+
+    def load(self, i: int) -> Scan:
+        returns = self.world.render(self.index, i)
+        return to_scan(self.format, encode(self.format, returns, self.world.sensor), float(self.timestamps[i]),
+                       self.sensor)
+
+    def scan_id(self, i: int) -> str:
+        """The name (without .bin) that `lprbench simulate` gives the scan's file: its timestamp in ns (us for
+        NCLT)."""
+        return str(int(self._file_stamps[i]))
