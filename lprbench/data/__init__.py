@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from lprbench.data.dataset import DataParams, Dataset, load_dataset
 from lprbench.data.frames import Frames
+from lprbench.data.scan_reader import read_scan
 from lprbench.data.types import Scan, Session
 
-__all__ = ["DataParams", "Dataset", "Frames", "Scan", "Session", "load_dataset"]
+__all__ = ["DataParams", "Dataset", "Frames", "Scan", "Session", "load_dataset", "read_scan"]

@@ -22,7 +22,7 @@ from lprbench.data.folders import sequence_folders
 from lprbench.data.formats import RECORD_SIZES
 from lprbench.data.poses import (ASSOCIATION_OPTIONS, Association, check_time_order, make_poses,
                                  quaternion_to_rotation, read_table)
-from lprbench.data.scanfile import FileSession, check_stamp_file, columns, list_scans, valid_points
+from lprbench.data.scanfile import FileSession, check_stamp_file, columns, list_scans, read_records, valid_points
 from lprbench.data.spec import choice_option, list_option
 from lprbench.data.types import FORMAT_SENSOR, Scan
 from lprbench.errors import DataError, UsageError, choices_message
@@ -108,20 +108,25 @@ class HeliprSession(FileSession):
         return local_file, f"helipr:{self.name}:{sensor_folder}"
 
     def load(self, i: int) -> Scan:
-        rec = self.records(i)
-        xyz = columns(rec, "x", 3)
-        intensity = rec["intensity"].astype(np.float32)
-        if self.format == "helipr-ouster":
-            time = rec["t"].astype(np.float32) * np.float32(1e-9)  # ns offset within the scan -> s
-            fields = {"intensity": intensity, "reflectivity": rec["reflectivity"].copy(),
-                      "ring": rec["ring"].copy(), "time": time}
-            keep = valid_points(self.files[i], RECORD_SIZES[self.format], xyz, intensity)
-        else:
-            time = rec["time"].astype(np.float32)  # already seconds
-            fields = {"intensity": intensity, "ring": rec["ring"].copy(), "time": time}
-            keep = valid_points(self.files[i], RECORD_SIZES[self.format], xyz, intensity, time)
-        scan = Scan(xyz, fields, float(self.timestamps[i]), self.sensor, self.format)
-        return scan if keep is None else scan.select(keep)
+        return read_scan(self.files[i], self.format, float(self.timestamps[i]))
+
+
+def read_scan(path: Path, fmt: str, timestamp: float = 0.0) -> Scan:
+    """One HeLiPR scan file (`fmt` helipr-ouster or helipr-velodyne) in the sensor frame."""
+    rec = read_records(path, fmt)
+    xyz = columns(rec, "x", 3)
+    intensity = rec["intensity"].astype(np.float32)
+    if fmt == "helipr-ouster":
+        time = rec["t"].astype(np.float32) * np.float32(1e-9)  # ns offset within the scan -> s
+        fields = {"intensity": intensity, "reflectivity": rec["reflectivity"].copy(),
+                  "ring": rec["ring"].copy(), "time": time}
+        keep = valid_points(path, RECORD_SIZES[fmt], xyz, intensity)
+    else:
+        time = rec["time"].astype(np.float32)  # already seconds
+        fields = {"intensity": intensity, "ring": rec["ring"].copy(), "time": time}
+        keep = valid_points(path, RECORD_SIZES[fmt], xyz, intensity, time)
+    scan = Scan(xyz, fields, timestamp, FORMAT_SENSOR[fmt], fmt)
+    return scan if keep is None else scan.select(keep)
 
 
 def read_gt(path: Path) -> tuple[np.ndarray, np.ndarray]:

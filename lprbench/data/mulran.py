@@ -27,7 +27,7 @@ from lprbench.data.folders import sequence_folders
 from lprbench.data.formats import RECORD_SIZES
 from lprbench.data.poses import (ASSOCIATION_OPTIONS, Association, check_time_order, extrinsic_option,
                                  make_poses, pose_from_xyz_rpy, read_table)
-from lprbench.data.scanfile import FileSession, check_stamp_file, columns, list_scans, valid_points
+from lprbench.data.scanfile import FileSession, check_stamp_file, columns, list_scans, read_records, valid_points
 from lprbench.data.spec import list_option
 from lprbench.data.types import FORMAT_SENSOR, Scan
 from lprbench.errors import DataError
@@ -104,13 +104,19 @@ class MulranSession(FileSession):
                        "tolerance_s": association.tolerance, "base_to_lidar_xyz_rpy_deg": list(extrinsic)}
 
     def load(self, i: int) -> Scan:
-        rec = self.records(i)
-        xyz = columns(rec, "x", 3)
-        intensity = rec["intensity"].astype(np.float32)
-        ring = (np.arange(len(rec)) % BEAMS).astype(np.uint16)  # before the no-return points go
-        keep = valid_points(self.files[i], RECORD_SIZES["mulran"], xyz, intensity)
-        scan = Scan(xyz, {"intensity": intensity, "ring": ring}, float(self.timestamps[i]), self.sensor, self.format)
-        return scan if keep is None else scan.select(keep)
+        return read_scan(self.files[i], float(self.timestamps[i]))
+
+
+def read_scan(path: Path, timestamp: float = 0.0) -> Scan:
+    """One MulRan scan file in the sensor frame; rings come from the storage order, so they are assigned
+    before the (0, 0, 0) no-return points are dropped."""
+    rec = read_records(path, "mulran", BEAMS)
+    xyz = columns(rec, "x", 3)
+    intensity = rec["intensity"].astype(np.float32)
+    ring = (np.arange(len(rec)) % BEAMS).astype(np.uint16)
+    keep = valid_points(path, RECORD_SIZES["mulran"], xyz, intensity)
+    scan = Scan(xyz, {"intensity": intensity, "ring": ring}, timestamp, FORMAT_SENSOR["mulran"], "mulran")
+    return scan if keep is None else scan.select(keep)
 
 
 def read_global_pose(path: Path) -> tuple[np.ndarray, np.ndarray]:

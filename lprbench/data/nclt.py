@@ -30,7 +30,7 @@ from lprbench.data.formats import NCLT_OFFSET, NCLT_SCALE, RECORD_SIZES
 from lprbench.data.poses import (ASSOCIATION_OPTIONS, Association, check_time_order, drop_nonfinite_rows,
                                  euler_to_rotation, extrinsic_option, make_poses, pose_from_xyz_rpy, read_table,
                                  rot_x)
-from lprbench.data.scanfile import FileSession, columns, list_scans, valid_points
+from lprbench.data.scanfile import FileSession, columns, list_scans, read_records, valid_points
 from lprbench.data.spec import list_option
 from lprbench.data.types import FORMAT_SENSOR, Scan
 from lprbench.errors import DataError
@@ -91,23 +91,28 @@ class NcltSession(FileSession):
                        "frames": "z-up by R_x(pi) of the NED world and Velodyne frames"}
 
     def load(self, i: int) -> Scan:
-        rec = self.records(i)
-        raw = columns(rec, "x", 3)
-        xyz = raw * np.float32(NCLT_SCALE) + np.float32(NCLT_OFFSET)
-        xyz[:, 1:] *= -1.0  # R_x(pi): z-down -> z-up, a rotation (y and z), not a mirror
-        laser = rec["laser_id"]
-        known = laser < len(HDL32E_LASER_TO_RING)
-        if not known.all():
-            bad = np.flatnonzero(~known)
-            log.warning("%s: dropped %d point(s) with a laser id above 31 (first at byte offset %d)",
-                        self.files[i], len(bad), int(bad[0]) * RECORD_SIZES["nclt"])
-        ring = HDL32E_LASER_TO_RING[np.where(known, laser, 0)]
-        scan = Scan(xyz, {"intensity": rec["intensity"].astype(np.float32), "ring": ring},
-                    float(self.timestamps[i]), self.sensor, self.format)
-        keep = valid_points(self.files[i], RECORD_SIZES["nclt"], xyz)
-        if keep is None and known.all():
-            return scan
-        return scan.select(known if keep is None else keep & known)
+        return read_scan(self.files[i], float(self.timestamps[i]))
+
+
+def read_scan(path: Path, timestamp: float = 0.0) -> Scan:
+    """One NCLT velodyne_sync file, turned z-up by R_x(pi) (a rotation of y and z, not a mirror)."""
+    rec = read_records(path, "nclt")
+    raw = columns(rec, "x", 3)
+    xyz = raw * np.float32(NCLT_SCALE) + np.float32(NCLT_OFFSET)
+    xyz[:, 1:] *= -1.0
+    laser = rec["laser_id"]
+    known = laser < len(HDL32E_LASER_TO_RING)
+    if not known.all():
+        bad = np.flatnonzero(~known)
+        log.warning("%s: dropped %d point(s) with a laser id above 31 (first at byte offset %d)",
+                    path, len(bad), int(bad[0]) * RECORD_SIZES["nclt"])
+    ring = HDL32E_LASER_TO_RING[np.where(known, laser, 0)]
+    scan = Scan(xyz, {"intensity": rec["intensity"].astype(np.float32), "ring": ring},
+                timestamp, FORMAT_SENSOR["nclt"], "nclt")
+    keep = valid_points(path, RECORD_SIZES["nclt"], xyz)
+    if keep is None and known.all():
+        return scan
+    return scan.select(known if keep is None else keep & known)
 
 
 def read_ground_truth(path: Path) -> tuple[np.ndarray, np.ndarray]:
