@@ -78,7 +78,7 @@ class Session(abc.ABC):
     name: str  # e.g. "Roundabout01"
     place: str  # sessions of one place may be paired for inter-session evaluation
     sensor: str  # sensor preset name
-    format: str  # one of FORMATS, or "synth"
+    format: str  # one of FORMATS (synthetic sessions use the format their sensor implies)
     pose_frame: str  # identifies the world frame of `poses`; inter-session pairs require equal frames
     fields: tuple[str, ...]  # per-point field names its scans carry
     timestamps: np.ndarray  # (S,) float64 seconds, strictly increasing

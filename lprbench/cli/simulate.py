@@ -1,0 +1,61 @@
+"""`lprbench simulate`: write a synthetic multi-session world in one dataset's on-disk format."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from lprbench.data.types import FORMAT_SENSOR, FORMATS
+from lprbench.errors import UsageError
+from lprbench.sim.world import World, WorldConfig
+from lprbench.sim.writer import write_world
+
+_SPEC = {
+    "helipr-ouster": "helipr:{out}:ouster?sessions={names}",
+    "helipr-velodyne": "helipr:{out}:velodyne?sessions={names}",
+    "mulran": "mulran:{out}?sessions={names}",
+    "nclt": "nclt:{out}?sessions={names}",
+}
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "simulate",
+        help="write a synthetic multi-session world in a dataset's on-disk format",
+        description="Ray cast sessions driven through a procedural town and write them in the exact layout of "
+                    "a dataset (scan files, ground truth, stamp files), so that its adapter reads them back. "
+                    "The format fixes the sensor: helipr-ouster OS2-128, helipr-velodyne VLP-16, mulran OS1-64, "
+                    "nclt HDL-32E. The same --seed gives the same files.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n"
+               "  lprbench simulate --format helipr-ouster --sessions 3 --seed 0 --out /tmp/HeLiPR\n"
+               "  lprbench simulate --format nclt --sessions 2 --duration 120 --out /tmp/NCLT\n"
+               "  lprbench info 'helipr:/tmp/HeLiPR:ouster?sessions=Town01,Town02,Town03'",
+    )
+    p.add_argument("--format", required=True, choices=FORMATS, help="on-disk format to write")
+    p.add_argument("--sessions", type=int, default=3, help="number of sessions (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the town, routes, changes and noise (default 0)")
+    p.add_argument("--duration", type=float, default=300.0,
+                   help="seconds per session, 10 scans a second (default 300)")
+    p.add_argument("--out", required=True, type=Path, help="folder to write the sessions into")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.sessions < 1:
+        raise UsageError("--sessions must be at least 1")
+    if args.seed < 0:
+        raise UsageError("--seed must be >= 0")
+    if not args.duration >= 1.0 or args.duration == float("inf"):
+        raise UsageError("--duration must be a finite number of seconds >= 1")
+    config = WorldConfig(seed=args.seed, sessions=args.sessions, sensor=FORMAT_SENSOR[args.format],
+                         duration=args.duration)
+    world = World(config)
+    folders = write_world(world, args.format, args.out, progress=not args.quiet)
+    names = ",".join(f.name for f in folders)
+    print(f"wrote {len(folders)} {args.format} session(s) of {world.scan_count(0)} scans to {args.out}: {names}")
+    print("read them with:  lprbench info '" + _SPEC[args.format].format(out=args.out, names=names) + "'",
+          file=sys.stdout)
+    return 0
