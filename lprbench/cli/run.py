@@ -1,0 +1,67 @@
+"""`lprbench run`: evaluate a method under a protocol on a dataset and write a run folder."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from lprbench.config import parse_assignments, route_assignments
+from lprbench.methods.registry import create_method, get_method
+from lprbench.protocols.registry import PROTOCOLS, get_protocol
+
+EPILOG = """\
+examples:
+  lprbench run --method scancontext --protocol intra --dataset 'synth:town?sessions=3&seed=0'
+  lprbench run --method scancontext --protocol inter --dataset 'helipr:/data/HeLiPR:ouster?sessions=Roundabout01,Roundabout02,Roundabout03'
+  lprbench run --method scancontext --protocol thresholds --dataset 'synth:town?sessions=2' --set radii=1,5,10
+  lprbench run --method scancontext --protocol yaw_sweep --dataset 'synth:town?sessions=2' --set step_deg=45
+  lprbench run --method imlpr --weights weights/ImLPR_default.pth --protocol generalization \\
+      --dataset 'mulran:/data/MulRan?sessions=DCC01,DCC02,DCC03' --dataset 'nclt:/data/NCLT'
+  lprbench run --method scancontext --protocol intra --dataset 'synth:town' --convention standard \\
+      --set method.candidates=25 --set protocol.exclude_s=30
+
+--set KEY=VALUE sets a field of the method's or the protocol's config (prefix with method. or protocol.
+where both have it); lists of numbers are comma-separated, lists of dataset specs ';'-separated.
+Default convention: imlpr for every protocol (the released ImLPR evaluation); see lprbench/metrics.
+Protocols: """ + ", ".join(PROTOCOLS) + """.
+
+The descriptors are cached (./.lprbench-cache, or $LPRBENCH_CACHE, or --cache): a rerun, or a run of another
+protocol on the same data, reuses them, and an interrupted extraction resumes.
+exit codes: 0 ok, 1 internal error, 2 usage error, 3 bad input data, 4 method unavailable here.
+"""
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("run", help="evaluate a method under a protocol on a dataset",
+                              formatter_class=argparse.RawDescriptionHelpFormatter,
+                              description="Extract (or reuse cached) descriptors, run the protocol, write the "
+                                          "run folder results/<dataset>/<method>/<protocol>/<timestamp>/ and "
+                                          "print the table.", epilog=EPILOG)
+    p.add_argument("--method", required=True, help="registered method (see `lprbench methods`)")
+    p.add_argument("--protocol", required=True, help="one of: " + ", ".join(PROTOCOLS))
+    p.add_argument("--dataset", required=True, action="append", metavar="SPEC",
+                   help="dataset spec NAME:LOCATION[?key=value&...]; repeat for the generalization protocol")
+    p.add_argument("--convention", help="metric convention (default: the protocol's, imlpr)")
+    p.add_argument("--out", default="results", help="results root (default ./results)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="assignments",
+                   help="override a method or protocol setting (repeatable)")
+    p.add_argument("--weights", help="local weights file of the method")
+    p.add_argument("--cache", help="descriptor cache root (default $LPRBENCH_CACHE or ./.lprbench-cache)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from lprbench.cache import Cache
+    from lprbench.pipeline import run as run_pipeline
+
+    method_cls = get_method(args.method)
+    protocol_cls = get_protocol(args.protocol)
+    routed = route_assignments(parse_assignments(args.assignments),
+                               {"method": method_cls.Config, "protocol": protocol_cls.Config})
+    method_config = {"weights": args.weights} if args.weights else {}
+    method = create_method(args.method, routed["method"], **method_config)
+    protocol = protocol_cls.from_overrides(routed["protocol"])
+    run_pipeline(method, protocol, args.dataset, args.convention, args.out, cache=Cache(args.cache),
+                 command=sys.argv, progress=not args.no_progress)
+    return 0

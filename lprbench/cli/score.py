@@ -1,0 +1,60 @@
+"""`lprbench score`: score descriptors computed elsewhere (e.g. a GPU-only method) with the same protocols."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from lprbench.config import parse_assignments, route_assignments
+from lprbench.errors import UsageError, choices_message
+from lprbench.protocols.registry import PROTOCOLS, get_protocol
+
+SCORABLE = [name for name, p in PROTOCOLS.items() if p.scorable and not p.multi_dataset]
+
+EPILOG = """\
+examples:
+  lprbench score --descriptors exported/ --protocol intra
+  lprbench score --descriptors exported/ --protocol inter --convention standard --out results/
+  lprbench score --descriptors .lprbench-cache/scancontext/synth-town/0123456789abcdef --protocol thresholds
+
+DIR holds
+  descriptors.npy  N x D float32, one row per scan (L2 descriptors: compared by Euclidean distance)
+  meta.csv         header session,timestamp_s,x,y,z[,heading][,scan_id], one row per descriptor row, same
+                   order; timestamps in seconds, increasing within a session; x, y, z in metres in one world
+                   frame; heading = the scan's yaw in that frame (radians)
+  schema.json      optional (written by lprbench's cache): dim, count, sessions' places and frames, method
+All sessions of a meta.csv are one place (unless schema.json says otherwise); pairs are named by the session
+values; an intra-session pair has database = query. A set written by `lprbench run` for a method with its own
+search (Scan Context) is scored with that search, so that score gives the same numbers as run.
+The yaw sweep re-extracts descriptors, so it is `lprbench run` only.
+exit codes: 0 ok, 1 internal error, 2 usage error, 3 bad input data (the message names the file).
+"""
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("score", help="score exported descriptors (descriptors.npy + meta.csv)",
+                              formatter_class=argparse.RawDescriptionHelpFormatter,
+                              description="Score a descriptor set with a protocol and a metric convention and "
+                                          "write a run folder, as `lprbench run` does.", epilog=EPILOG)
+    p.add_argument("--descriptors", required=True, metavar="DIR", help="folder with descriptors.npy and meta.csv")
+    p.add_argument("--protocol", required=True, help="one of: " + ", ".join(SCORABLE))
+    p.add_argument("--convention", help="metric convention (default: the protocol's, imlpr)")
+    p.add_argument("--out", default="results", help="results root (default ./results)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="assignments",
+                   help="override a protocol setting (repeatable)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from lprbench.pipeline import score
+
+    if args.protocol not in SCORABLE:
+        get_protocol(args.protocol)  # an unknown name lists every protocol
+        raise UsageError(choices_message("protocol for score", args.protocol, SCORABLE)
+                         + " (the yaw sweep re-extracts, so it is `lprbench run` only)")
+    protocol_cls = get_protocol(args.protocol)
+    routed = route_assignments(parse_assignments(args.assignments), {"protocol": protocol_cls.Config})
+    score(args.descriptors, protocol_cls.from_overrides(routed["protocol"]), args.convention, args.out,
+          command=sys.argv, progress=not args.no_progress)
+    return 0

@@ -1,0 +1,235 @@
+"""The benchmark pipeline, as a recipe:
+
+    load the dataset -> extract descriptors (through the cache) -> run the protocol -> write the run folder
+    -> print the table
+
+`run` evaluates a method on datasets; `score` evaluates a descriptor set computed elsewhere (same protocols,
+same metrics, same run folder), so that a GPU-only method's exported descriptors are scored like any other.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import sys
+from pathlib import Path
+from typing import Callable, Sequence
+
+from lprbench.cache import Cache, DescriptorSet, open_set
+from lprbench.data import load_dataset
+from lprbench.errors import UsageError, choices_message
+from lprbench.extract import extract
+from lprbench.methods.base import Method
+from lprbench.methods.registry import METHODS, create_method, get_method
+from lprbench.metrics import CONVENTIONS, average, get_convention
+from lprbench.protocols.base import DatasetData, Outcome, Protocol, SessionData
+from lprbench.protocols.registry import create_protocol
+from lprbench.results import RunFolder, config_record
+from lprbench.tables import load_runs, render
+
+LOG = logging.getLogger("lprbench.pipeline")
+
+
+def run(method: Method | str, protocol: Protocol | str, dataset, convention: str | None = None,
+        out: str | Path = "results", *, cache: Cache | None = None, command: Sequence[str] | None = None,
+        progress: bool = True, echo: Callable[[str], None] = print) -> Path:
+    """Evaluate `method` under `protocol` on `dataset` (a spec, a loaded Dataset, or a list of them for the
+    generalization protocol); returns the run folder."""
+    method = method if isinstance(method, Method) else create_method(method)
+    protocol = protocol if isinstance(protocol, Protocol) else create_protocol(protocol)
+    convention = resolve_convention(convention, protocol)
+    datasets = _load_datasets(dataset, protocol)
+    source = ExtractionSource(method, datasets, cache or Cache(), progress)
+    search = method.search()
+    return _evaluate(
+        source, protocol, convention, search, out,
+        dataset_label="+".join(d.name for d in datasets), method_label=method.name,
+        method_record={**method.fingerprint(), "input": method.input,
+                       "search": method.name if search is not None else "l2"},
+        datasets_record=[_dataset_record(d) for d in datasets], command=command, echo=echo, progress=progress)
+
+
+def score(descriptors: str | Path, protocol: Protocol | str, convention: str | None = None,
+          out: str | Path = "results", *, command: Sequence[str] | None = None,
+          echo: Callable[[str], None] = print, progress: bool = True) -> Path:
+    """Evaluate the descriptor set in folder `descriptors` (descriptors.npy + meta.csv [+ schema.json])."""
+    protocol = protocol if isinstance(protocol, Protocol) else create_protocol(protocol)
+    if not protocol.scorable:
+        raise UsageError(f"protocol {protocol.name} re-extracts descriptors, so it runs only with `lprbench run`")
+    convention = resolve_convention(convention, protocol)
+    descriptor_set = open_set(descriptors, check_finite=True)
+    schema = descriptor_set.schema or {}
+    search, search_name = _search_of(schema)
+    name = schema.get("dataset", {}).get("name") or Path(descriptors).resolve().name
+    source = SetSource(descriptor_set, name)
+    return _evaluate(
+        source, protocol, convention, search, out, dataset_label=name,
+        method_label=schema.get("method", "descriptors"),
+        method_record={**schema.get("fingerprint", {"method": None}), "search": search_name},
+        datasets_record=[schema["dataset"]] if "dataset" in schema else [{"name": name}],
+        command=command, echo=echo, progress=progress)
+
+
+def resolve_convention(convention: str | None, protocol: Protocol) -> str:
+    """The convention asked for, or the protocol's default (`imlpr` for the paper's protocols)."""
+    name = convention or protocol.default_convention
+    if name not in CONVENTIONS:
+        raise UsageError(choices_message("convention", name, CONVENTIONS))
+    return name
+
+
+class ExtractionSource:
+    """Descriptors for `run`: each dataset (and each rotation the yaw sweep asks for) extracted once, via the
+    cache."""
+
+    def __init__(self, method: Method, datasets: list, cache: Cache, progress: bool):
+        self.method, self.cache, self.progress = method, cache, progress
+        self._datasets = {d.name: d for d in datasets}
+        self._sets: dict[tuple[str, float], DescriptorSet] = {}
+
+    def datasets(self) -> list[DatasetData]:
+        return [self._data(name, 0.0) for name in self._datasets]
+
+    def rotated(self, dataset: str, yaw_deg: float) -> DatasetData:
+        return self._data(dataset, float(yaw_deg))
+
+    def used(self) -> list[dict]:
+        return [{"dataset": name, "rotation_deg": rot, "path": str(s.path), "key": s.schema.get("key")}
+                for (name, rot), s in self._sets.items()]
+
+    def _data(self, name: str, rotation: float) -> DatasetData:
+        if (name, rotation) not in self._sets:
+            LOG.info("descriptors of %s%s", name, f" rotated {rotation:g} deg" if rotation else "")
+            self._sets[(name, rotation)] = extract(self.method, self._datasets[name], cache=self.cache,
+                                                   rotation_deg=rotation, progress=self.progress)
+        return dataset_data(self._sets[(name, rotation)], name)
+
+
+class SetSource:
+    """Descriptors for `score`: one descriptor set, one dataset; nothing can be re-extracted."""
+
+    def __init__(self, descriptor_set: DescriptorSet, name: str):
+        self.set, self.name = descriptor_set, name
+
+    def datasets(self) -> list[DatasetData]:
+        return [dataset_data(self.set, self.name)]
+
+    def rotated(self, dataset: str, yaw_deg: float) -> DatasetData:
+        raise UsageError("rotated databases must be extracted: the yaw sweep runs only with `lprbench run`")
+
+    def used(self) -> list[dict]:
+        return [{"dataset": self.name, "rotation_deg": 0.0, "path": str(self.set.path),
+                 "key": (self.set.schema or {}).get("key")}]
+
+
+def dataset_data(descriptor_set: DescriptorSet, name: str) -> DatasetData:
+    return DatasetData(name, [
+        SessionData(s.name, s.place, s.pose_frame, descriptor_set.descriptors[s.rows], s.timestamps, s.positions,
+                    s.ids)
+        for s in descriptor_set.sessions()])
+
+
+def _evaluate(source, protocol: Protocol, convention: str, search, out, *, dataset_label: str, method_label: str,
+              method_record: dict, datasets_record: list[dict], command, echo, progress: bool) -> Path:
+    folder = RunFolder.create(out, dataset_label, method_label, protocol.name)
+    try:
+        with folder.logging():
+            LOG.info("command: %s", " ".join(command if command is not None else sys.argv))
+            LOG.info("method %s, protocol %s %s, convention %s", method_label, protocol.name,
+                     protocol.config_dict(), convention)
+            outcome = protocol.evaluate(source, convention=convention, search=search, progress=progress)
+            notes = _pair_notes(outcome)
+            for note in notes:
+                LOG.info("note: %s", note)
+            for pair in outcome.pairs:
+                pair.result.save(folder.records_dir(pair.record_name))
+            folder.write_json("metrics.json", _metrics_record(outcome, protocol, convention, method_label,
+                                                              dataset_label, notes))
+            folder.write_json("config.json", config_record(
+                command=list(command if command is not None else sys.argv), method=method_record,
+                protocol={"name": protocol.name, "config": protocol.config_dict()},
+                convention=_convention_record(convention, outcome), datasets=datasets_record,
+                descriptors=source.used()))
+    except BaseException:
+        folder.discard()
+        raise
+    final = folder.finish()
+    echo(render(load_runs([final])).rstrip())
+    echo(_counts(outcome))
+    for note in notes:
+        echo(f"note: {note}")
+    echo(f"run folder: {final}")
+    return final
+
+
+def _metrics_record(outcome: Outcome, protocol: Protocol, convention: str, method: str, dataset: str,
+                    notes: list[str]) -> dict:
+    return {"protocol": protocol.name, "convention": convention, "method": method, "dataset": dataset,
+            "pairs": [p.metrics for p in outcome.pairs], "average": _average(outcome), **outcome.summary,
+            "notes": notes}
+
+
+def _average(outcome: Outcome) -> dict:
+    return average([p.metrics for p in outcome.pairs])
+
+
+def _convention_record(convention: str, outcome: Outcome) -> dict:
+    """The convention and, per pair, the parameters it applied (radius and windows, with whose value won and
+    what it ignored): lprbench.metrics.Params."""
+    return {"name": convention, "summary": get_convention(convention).summary,
+            "pairs": [p.result.params for p in outcome.pairs]}
+
+
+def _counts(outcome: Outcome) -> str:
+    a = _average(outcome)
+    skipped = ", ".join(f"{k} {v}" for k, v in a["queries_skipped"].items() if v) or "none"
+    return f"{a['pairs']} pairs, {a['queries_evaluated']} queries evaluated, skipped: {skipped}"
+
+
+def _pair_notes(outcome: Outcome) -> list[str]:
+    """State the facts a reader must know: pairs with no query left to evaluate (no revisits)."""
+    notes = []
+    for p in outcome.pairs:
+        m = p.metrics
+        if not m.get("queries_evaluated"):
+            skipped = ", ".join(f"{k}: {v}" for k, v in (m.get("queries_skipped") or {}).items()) or "none"
+            notes.append(f"{p.record_name}: no query could be evaluated (no revisits within {m.get('radius')} m; "
+                         f"skipped {skipped}); its recalls and F1 are not defined")
+        elif m.get("revisits") == 0:
+            notes.append(f"{p.record_name}: none of its {m['queries_evaluated']} evaluated queries has a true "
+                         f"neighbour within {m.get('radius')} m (no revisits); its recalls are not defined")
+    return notes
+
+
+def _search_of(schema: dict):
+    """A descriptor set made by a method with its own search is scored with that search (as `run` does);
+    otherwise (L2 descriptors computed elsewhere) with exact L2 retrieval."""
+    fingerprint = schema.get("fingerprint") or {}
+    name = fingerprint.get("method")
+    if schema.get("search") != "method" or name not in METHODS:
+        return None, "l2"
+    cls = get_method(name)
+    fields = {f.name for f in dataclasses.fields(cls.Config)}
+    config = {k: tuple(v) if isinstance(v, list) else v for k, v in (fingerprint.get("config") or {}).items()
+              if k in fields}
+    return cls(cls.Config(**config)).search(), name
+
+
+def _load_datasets(dataset, protocol: Protocol) -> list:
+    items = list(dataset) if isinstance(dataset, (list, tuple)) else [dataset]
+    if not items:
+        raise UsageError("no dataset given")
+    if len(items) > 1 and not protocol.multi_dataset:
+        raise UsageError(f"protocol {protocol.name} evaluates one dataset, got {len(items)}; the generalization "
+                         f"protocol evaluates several")
+    loaded = [load_dataset(d) if isinstance(d, str) else d for d in items]
+    names = [d.name for d in loaded]
+    if len(set(names)) != len(names):
+        raise UsageError(f"datasets with the same name given twice: {', '.join(names)}")
+    return loaded
+
+
+def _dataset_record(ds) -> dict:
+    params = ds.params
+    return {"spec": ds.spec, "name": ds.name, "hash": ds.hash,
+            "params": dataclasses.asdict(params) if dataclasses.is_dataclass(params) else params}

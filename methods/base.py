@@ -1,0 +1,97 @@
+"""The method interface: what every LPR method declares and does.
+
+A method turns a batch of scans into float32 descriptors. Most give L2-normalised vectors compared by
+Euclidean distance (retrieval's default). A method may instead bring its own search (`search()` returns an
+object with retrieval's searcher signature, e.g. Scan Context's ring-key candidates + column-shift re-ranking),
+which may also estimate yaw. Methods import nothing from retrieval or protocols: a custom search is duck-typed.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import hashlib
+from pathlib import Path
+from typing import Any, ClassVar, Protocol, Sequence
+
+import numpy as np
+
+from lprbench.config import from_overrides as config_from_overrides
+from lprbench.data.types import Scan
+
+INPUTS = ("points", "range_image", "bev")
+
+
+class Search(Protocol):
+    """What retrieval calls. `prefix[q]`, when given, is how many leading database rows query q may match
+    (databases are in time order, so a time exclusion is a prefix). Returns (ids, distances, yaw), each
+    (Q, k); ids padded with -1 and distances with +inf where fewer than k rows are allowed; yaw is None or
+    radians (the rotation that best aligns the database scan to the query)."""
+
+    def search(self, database: np.ndarray, queries: np.ndarray, k: int,
+               prefix: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]: ...
+
+
+@dataclasses.dataclass
+class MethodConfig:
+    """Base of every method's typed config. Subclasses add fields; all values are JSON-serialisable."""
+
+    batch_size: int = 8
+    weights: str | None = None  # path of a local weights file, where the method takes one
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_overrides(cls, overrides: dict[str, str] | None = None, **kwargs) -> "MethodConfig":
+        """Build from `key=value` strings (the CLI's --set), converting each to the field's type."""
+        return config_from_overrides(cls, overrides, **kwargs)
+
+
+class Method(abc.ABC):
+    """One LPR method. Subclasses set the class attributes and implement `describe`."""
+
+    name: ClassVar[str]  # lower-case registry name, e.g. "scancontext"
+    input: ClassVar[str]  # one of INPUTS
+    trainable: ClassVar[bool] = False
+    needs_weights: ClassVar[bool] = False
+    gpu: ClassVar[bool] = False  # can use CUDA when present
+    paper: ClassVar[str] = ""  # citation
+    Config: ClassVar[type[MethodConfig]] = MethodConfig
+
+    def __init__(self, config: MethodConfig | None = None):
+        self.config = config or self.Config()
+
+    @classmethod
+    def availability(cls) -> tuple[bool, str]:
+        """Whether the method can run on this machine, and if not why (missing optional dependency or
+        weights). Must not raise and must not import heavy optional dependencies that may be missing."""
+        return True, ""
+
+    @abc.abstractmethod
+    def describe(self, scans: Sequence[Scan]) -> np.ndarray:
+        """Descriptors of a batch of scans: (B, D) float32."""
+
+    def search(self) -> Search | None:
+        """A custom search, or None for exact Euclidean retrieval on the descriptors."""
+        return None
+
+    @property
+    def descriptor_dim(self) -> int | None:
+        return None
+
+    def fingerprint(self) -> dict[str, Any]:
+        """Everything that determines the descriptors: the cache key and the run's config.json use it."""
+        return {
+            "method": self.name,
+            "config": self.config.to_dict(),
+            "weights_sha256": file_sha256(self.config.weights) if self.config.weights else None,
+        }
+
+
+def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()

@@ -1,0 +1,141 @@
+"""What every protocol shares: the descriptors it reads, the pairs it evaluates, and the protocol interface.
+
+A protocol decides which sessions are database and query and with which time rules and radius; a metric
+convention (lprbench.metrics) decides how the queries of one pair are counted and scored. Protocols read
+descriptors through a `Source` so that the same code serves `lprbench run` (descriptors extracted through the
+cache) and `lprbench score` (a descriptor set computed elsewhere); a protocol that must re-extract (the yaw
+sweep) asks the source for rotated databases, which only `run` can provide.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Protocol as TypingProtocol
+
+import numpy as np
+from tqdm import tqdm
+
+from lprbench.config import from_overrides
+from lprbench.errors import UsageError
+from lprbench.metrics import PairResult, Side, evaluate_pair
+
+
+@dataclass(frozen=True)
+class SessionData:
+    """One session's descriptors and the facts the metrics need, rows in time order."""
+
+    name: str
+    place: str
+    pose_frame: str
+    descriptors: np.ndarray  # (K, D) float32
+    timestamps: np.ndarray  # (K,) float64 s
+    positions: np.ndarray  # (K, 3) float64 m, world frame `pose_frame`
+    ids: list[str] | None = None
+
+    def side(self) -> Side:
+        return Side(self.name, self.descriptors, self.timestamps, self.positions, self.ids)
+
+
+@dataclass(frozen=True)
+class DatasetData:
+    name: str
+    sessions: list[SessionData]
+
+
+class Source(TypingProtocol):
+    """Where a protocol gets descriptors."""
+
+    def datasets(self) -> list[DatasetData]:
+        """Every dataset of the run with its sessions' descriptors (unrotated)."""
+
+    def rotated(self, dataset: str, yaw_deg: float) -> DatasetData:
+        """The sessions of `dataset` with every scan rotated about z by yaw_deg before describing."""
+
+
+@dataclass
+class EvaluatedPair:
+    """One evaluated (database, query) pair: its metrics plus the protocol's tags (radius, yaw, dataset)."""
+
+    result: PairResult
+    tags: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        return {**self.result.metrics, **self.tags}
+
+    @property
+    def record_name(self) -> str:
+        """records/ folder name: <database>__<query>[__r<radius>][__yaw<deg>], prefixed by the dataset when the
+        run spans several."""
+        m = self.result.metrics
+        parts = ([self.tags["dataset"]] if "dataset" in self.tags else []) + [str(m["database"]), str(m["query"])]
+        if "radius" in self.tags:
+            parts.append(f"r{self.tags['radius']:g}")
+        if "yaw_deg" in self.tags:
+            parts.append(f"yaw{self.tags['yaw_deg']:g}")
+        return "__".join(parts)
+
+
+@dataclass
+class Outcome:
+    pairs: list[EvaluatedPair]
+    summary: dict[str, Any] = field(default_factory=dict)  # protocol-level results beyond the pairs' average
+
+
+class Protocol(abc.ABC):
+    """One evaluation protocol. Subclasses set the class attributes and implement `evaluate`."""
+
+    name: ClassVar[str]
+    Config: ClassVar[type]
+    default_convention: ClassVar[str] = "imlpr"  # the paper's protocols are scored as the released code does
+    scorable: ClassVar[bool] = True  # False: needs re-extraction, so `lprbench score` cannot run it
+    multi_dataset: ClassVar[bool] = False  # True: evaluates each of several datasets
+
+    def __init__(self, config=None):
+        self.config = config if config is not None else self.Config()
+
+    @classmethod
+    def from_overrides(cls, overrides: dict[str, str] | None = None) -> "Protocol":
+        return cls(from_overrides(cls.Config, overrides))
+
+    def config_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self.config)
+
+    @abc.abstractmethod
+    def evaluate(self, source: Source, *, convention: str, search=None, progress: bool = False) -> Outcome:
+        """All pairs of the protocol, scored under `convention` with `search` (None: exact L2); `progress`
+        shows a bar over the pairs."""
+
+    def single_dataset(self, source: Source) -> DatasetData:
+        datasets = source.datasets()
+        if len(datasets) != 1:
+            raise UsageError(f"protocol {self.name} evaluates one dataset, got {len(datasets)} "
+                             f"({', '.join(d.name for d in datasets)}); use the generalization protocol for several")
+        return datasets[0]
+
+
+def score_pair(database: SessionData, query: SessionData, *, intra: bool, convention: str, search,
+               radius: float, time_params: dict | None = None, tags: dict | None = None) -> EvaluatedPair:
+    """evaluate_pair on two sessions, tagged. The one place protocols call the metrics."""
+    result = evaluate_pair(database.side(), query.side(), intra=intra, convention=convention, search=search,
+                           radius=radius, time_params=time_params)
+    return EvaluatedPair(result, dict(tags or {}))
+
+
+def scored(jobs: list[tuple[SessionData, SessionData]], *, intra: bool, convention: str, search, radius: float,
+           time_params: dict | None = None, tags: dict | None = None, progress: bool = False,
+           desc: str = "pairs") -> list[EvaluatedPair]:
+    """score_pair over (database, query) jobs, with a progress bar on stderr when asked."""
+    bar = tqdm(jobs, desc=desc, unit="pair", disable=not progress or None, leave=False)
+    return [score_pair(db, q, intra=intra, convention=convention, search=search, radius=radius,
+                       time_params=time_params, tags=tags) for db, q in bar]
+
+
+def places(dataset: DatasetData) -> dict[str, list[SessionData]]:
+    """Sessions grouped by place, in dataset order."""
+    out: dict[str, list[SessionData]] = {}
+    for s in dataset.sessions:
+        out.setdefault(s.place, []).append(s)
+    return out
