@@ -1,0 +1,208 @@
+"""ImLPR behind the Method interface: scans -> range images (lprbench.views.range_image) -> ImLPRNet -> 8448-d.
+
+M. Jung, S. Kim, G. Kim, A. Kim et al., "ImLPR: Image-based LiDAR Place Recognition using Vision Foundation
+Models", CoRL 2025 (code: github minwoo0611/ImLPR).
+
+Preprocessing, as the released evaluation does it: the 126 x 1022 x 3 range image in [0, 255] (preset from
+the scan's format; accumulated submaps use the angle-mode preset), 28 columns of cylindrical wrap padding on
+each side (126 x 1078), divided by 255, no mean/std normalisation.
+
+Weights (`--set weights=...`):
+  - a path: a whole-network checkpoint (the released ImLPR_default.pth or one lprbench trained);
+  - unset: the default location, $LPRBENCH_WEIGHTS_DIR/ImLPR_default.pth (LPRBENCH_WEIGHTS_DIR defaults to
+    ~/.cache/lprbench/weights);
+  - `random`: an untrained network (seeded by `seed`; its backbone from `pretrained` — a DINOv2 / timm file, a
+    torch-hub or Hugging Face cache folder, or `timm` — when given), e.g. the baseline of a training run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any, ClassVar, Sequence
+
+import numpy as np
+import torch
+
+from lprbench.data.types import Scan
+from lprbench.errors import UnavailableError, UsageError, choices_message
+from lprbench.methods.learned import LearnedConfig, LearnedMethod, resolve_device
+
+from .network import ImLPRConfig, ImLPRNet
+
+RELEASED_WEIGHTS_FILE = "ImLPR_default.pth"
+RANDOM_WEIGHTS = "random"
+WRAP_COLUMNS = 28  # 1022 + 2 * 28 = 1078 = 77 patches of 14 px
+PRECISIONS = ("fp32", "bf16", "fp16")
+_DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
+# Settings that change the network's structure: a checkpoint's stored config must agree with them.
+_ARCHITECTURE = ("backbone", "adapter_every", "adapter_layout", "num_clusters", "cluster_dim", "token_dim")
+
+
+def default_weights_path() -> Path:
+    return Path(os.environ.get("LPRBENCH_WEIGHTS_DIR", "~/.cache/lprbench/weights")).expanduser() / \
+        RELEASED_WEIGHTS_FILE
+
+
+@dataclasses.dataclass
+class ImLPRMethodConfig(ImLPRConfig, LearnedConfig):
+    batch_size: int = 8
+    pretrained: str | None = None  # backbone weights of an untrained network (weights=random)
+    precision: str = "fp32"  # fp32 | bf16 | fp16 (autocast, CUDA only)
+    preset: str = "auto"  # range-image preset; auto: from the scan's format (+ accumulated)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.precision not in PRECISIONS:
+            raise UsageError(choices_message("precision", self.precision, PRECISIONS))
+
+    def network_config(self) -> ImLPRConfig:
+        return ImLPRConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(ImLPRConfig)})
+
+
+class ImLPR(LearnedMethod):
+    name = "imlpr"
+    input = "range_image"
+    trainable = True
+    needs_weights = True
+    gpu = True
+    paper = "Jung et al., ImLPR: Image-based LiDAR Place Recognition using Vision Foundation Models, CoRL 2025"
+    Config: ClassVar[type[ImLPRMethodConfig]] = ImLPRMethodConfig
+    requires = ("timm",)
+
+    def __init__(self, config: ImLPRMethodConfig | None = None):
+        config = config or self.Config()
+        if config.preset != "auto":
+            from lprbench.views.presets import preset
+
+            preset(config.preset)  # an unknown name fails now, listing the valid ones
+        device = resolve_device(config.device)
+        if config.precision != "fp32" and device.type != "cuda":
+            raise UsageError(f"precision={config.precision} needs a CUDA device (this run uses {device})")
+        # The effective weights (a resolved path, or None for an untrained network) are what gets recorded.
+        super().__init__(dataclasses.replace(config, weights=_resolve_weights(config.weights)))
+
+    @classmethod
+    def availability(cls) -> tuple[bool, str]:
+        found, why = super().availability()
+        if not found:
+            return False, why
+        default = default_weights_path()
+        if default.is_file():
+            return True, ""
+        # Still available: a run may name its weights file (--set weights=...); this says what is needed.
+        return True, (f"needs the released weights {RELEASED_WEIGHTS_FILE}: put it at {default} (or in "
+                      f"$LPRBENCH_WEIGHTS_DIR) or pass --set weights=/path/{RELEASED_WEIGHTS_FILE}")
+
+    @property
+    def descriptor_dim(self) -> int:
+        return self.config.descriptor_dim
+
+    def build_network(self) -> ImLPRNet:
+        from .weights import load_backbone_weights, uninitialised_network
+
+        self.pretrained_sha256 = None
+        if self.config.weights is not None:  # load_weights fills every parameter
+            return uninitialised_network(self.config.network_config())
+        net = ImLPRNet(self.config.network_config())
+        if self.config.pretrained:
+            self.pretrained_sha256 = load_backbone_weights(net, self.config.pretrained)
+        return net
+
+    def load_weights(self, path: str) -> None:
+        from .weights import load_state, read_checkpoint
+
+        checkpoint = read_checkpoint(path)
+        if checkpoint.config is not None:
+            stored = checkpoint.config
+            differ = [f"{k}={stored[k]!r} (this run: {getattr(self.config, k)!r})"
+                      for k in _ARCHITECTURE if k in stored and stored[k] != getattr(self.config, k)]
+            if differ:
+                raise UsageError(f"{checkpoint.path} was trained with {', '.join(differ)}; pass those settings "
+                                 "with --set")
+        load_state(self.network, checkpoint.state_dict, checkpoint.path)
+        self.weights_sha256 = checkpoint.sha256
+
+    def initialisation(self) -> dict[str, Any]:
+        if self.config.weights is not None:
+            return {"kind": "checkpoint"}
+        return {"kind": "random", "seed": self.config.seed, "pretrained": self.config.pretrained,
+                "pretrained_sha256": self.pretrained_sha256}
+
+    def fingerprint(self) -> dict[str, Any]:
+        out = super().fingerprint()
+        out["preprocessing"] = {"wrap_columns": WRAP_COLUMNS, "scale": 1 / 255,
+                                "range_image": self.range_image_configs()}
+        return out
+
+    # -- preprocessing -------------------------------------------------------------------------------------
+
+    def preset_name(self, scan: Scan) -> str:
+        from lprbench.views.presets import preset_name_for
+
+        return preset_name_for(scan) if self.config.preset == "auto" else self.config.preset
+
+    def range_image_configs(self) -> dict[str, Any]:
+        """The range-image settings this method uses: the fixed preset, or every preset `auto` may pick."""
+        from lprbench.views.presets import PRESETS, preset
+
+        names = list(PRESETS) if self.config.preset == "auto" else [self.config.preset]
+        return {name: dataclasses.asdict(preset(name)) for name in names}
+
+    def project(self, scans: Sequence[Scan]) -> np.ndarray:
+        """Padded range images (B, 126, 1078, 3) float32 in [0, 255], channels reflectivity, range, normal ratio."""
+        from lprbench.views.presets import preset
+        from lprbench.views.range_image import pad_wrap, range_image
+
+        images = []
+        for scan in scans:
+            image = pad_wrap(range_image(scan, preset(self.preset_name(scan))), WRAP_COLUMNS)
+            if image.ndim != 3 or image.shape[-1] != 3:
+                raise UsageError(f"ImLPR's network takes 3 channels; the range-image preset gave {image.shape}")
+            images.append(image)
+        return np.stack(images).astype(np.float32, copy=False)
+
+    def inputs(self, scans: Sequence[Scan]) -> torch.Tensor:
+        return images_to_tensor(self.project(scans))
+
+    # -- inference -----------------------------------------------------------------------------------------
+
+    def describe(self, scans: Sequence[Scan]) -> np.ndarray:
+        """(B, 8448) float32 unit-norm descriptors of a batch of scans."""
+        size = max(1, int(self.config.batch_size))
+        out = [self.describe_images(self.project(scans[i:i + size])) for i in range(0, len(scans), size)]
+        if not out:
+            return np.zeros((0, self.descriptor_dim), np.float32)
+        return np.concatenate(out)
+
+    def describe_images(self, images: np.ndarray) -> np.ndarray:
+        """Descriptors of padded range images (B, H, W, 3) in [0, 255] (H, W multiples of 14): (B, D) float32."""
+        batch = images_to_tensor(images).to(self.device)
+        self.network.eval()
+        with torch.inference_mode(), self._autocast():
+            _, descriptor = self.network(batch)
+        return np.ascontiguousarray(descriptor.float().cpu().numpy())
+
+    def _autocast(self):
+        if self.config.precision == "fp32":
+            return torch.autocast(self.device.type, enabled=False)
+        return torch.autocast("cuda", dtype=_DTYPES[self.config.precision])
+
+
+def images_to_tensor(images: np.ndarray) -> torch.Tensor:
+    """(B, H, W, 3) in [0, 255] -> (B, 3, H, W) float32 in [0, 1], as the released evaluation feeds it."""
+    return torch.from_numpy(np.ascontiguousarray(np.asarray(images, np.float32).transpose(0, 3, 1, 2)) / 255.0)
+
+
+def _resolve_weights(weights: str | None) -> str | None:
+    """The checkpoint file to load (None for an untrained network); absent -> UnavailableError saying where."""
+    if weights == RANDOM_WEIGHTS:
+        return None
+    path = Path(weights).expanduser() if weights else default_weights_path()
+    if not path.is_file():
+        raise UnavailableError(
+            f"ImLPR weights {path} not found: download {RELEASED_WEIGHTS_FILE} (the authors' Google Drive folder, "
+            f"linked from github.com/minwoo0611/ImLPR) and put it at {default_weights_path()} or pass "
+            f"--set weights=/path/{RELEASED_WEIGHTS_FILE} (--set weights={RANDOM_WEIGHTS} for an untrained model)")
+    return str(path)
