@@ -63,9 +63,10 @@ class Method(abc.ABC):
         self.config = config or self.Config()
 
     @classmethod
-    def availability(cls) -> tuple[bool, str]:
-        """Whether the method can run on this machine, and if not why (missing optional dependency or
-        weights). Must not raise and must not import heavy optional dependencies that may be missing."""
+    def availability(cls, config: MethodConfig | None = None) -> tuple[bool, str]:
+        """Whether the method can run on this machine with `config` (None: the defaults, which is what
+        `lprbench methods` lists), and if not why (missing optional dependency or weights). Must not raise and
+        must not import heavy optional dependencies that may be missing."""
         return True, ""
 
     @abc.abstractmethod

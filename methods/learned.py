@@ -108,7 +108,7 @@ class LearnedMethod(Method):
         self.network.to(self.device).eval()
 
     @classmethod
-    def availability(cls) -> tuple[bool, str]:
+    def availability(cls, config=None) -> tuple[bool, str]:
         return modules_present(*cls.requires)
 
     @abc.abstractmethod

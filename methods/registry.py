@@ -50,10 +50,11 @@ def create_method(name: str, overrides: dict[str, str] | None = None, **config) 
     """An instance of method `name` whose config is the defaults, then `config` (typed values), then
     `overrides` (`key=value` strings from the CLI). A method that cannot run here -> UnavailableError."""
     cls = get_method(name)
-    available, reason = cls.availability()
+    method_config = cls.Config.from_overrides(overrides, **config)
+    available, reason = cls.availability(method_config)
     if not available:
         raise UnavailableError(f"method {name!r} cannot run here: {reason}")
-    return cls(cls.Config.from_overrides(overrides, **config))
+    return cls(method_config)
 
 
 def describe_method(name: str) -> dict[str, Any]:

@@ -44,6 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     except LprbenchError as e:
         print(f"lprbench {args.command}: error: {e}", file=sys.stderr)
         return e.exit_code
+    except BrokenPipeError:  # output piped into a reader that stopped early (`| head`): not an error
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print(f"lprbench {args.command}: interrupted; finished work is kept and a rerun resumes", file=sys.stderr)
         return 130

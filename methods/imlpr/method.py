@@ -84,16 +84,19 @@ class ImLPR(LearnedMethod):
         super().__init__(dataclasses.replace(config, weights=_resolve_weights(config.weights)))
 
     @classmethod
-    def availability(cls) -> tuple[bool, str]:
-        found, why = super().availability()
+    def availability(cls, config: ImLPRMethodConfig | None = None) -> tuple[bool, str]:
+        found, why = super().availability(config)
         if not found:
             return False, why
-        default = default_weights_path()
-        if default.is_file():
+        weights = config.weights if config is not None else None
+        if weights == RANDOM_WEIGHTS:
             return True, ""
-        # Still available: a run may name its weights file (--set weights=...); this says what is needed.
-        return True, (f"needs the released weights {RELEASED_WEIGHTS_FILE}: put it at {default} (or in "
-                      f"$LPRBENCH_WEIGHTS_DIR) or pass --set weights=/path/{RELEASED_WEIGHTS_FILE}")
+        path = Path(weights).expanduser() if weights else default_weights_path()
+        if path.is_file():
+            return True, ""
+        return False, (f"needs the released weights {RELEASED_WEIGHTS_FILE}: put it at {default_weights_path()} "
+                       f"(or in $LPRBENCH_WEIGHTS_DIR) or pass --set weights=/path/{RELEASED_WEIGHTS_FILE}"
+                       + ("" if weights is None else f" ({path} not found)"))
 
     @property
     def descriptor_dim(self) -> int:

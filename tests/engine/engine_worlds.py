@@ -154,5 +154,5 @@ class NeedsWeights(ToyL2):
     needs_weights = True
 
     @classmethod
-    def availability(cls):
+    def availability(cls, config=None):
         return False, "weights file weights/none.pth not found"

@@ -36,7 +36,8 @@ def test_config_from_cli_strings():
 def test_absent_weights_say_where_to_put_them(tmp_path, monkeypatch):
     monkeypatch.setenv("LPRBENCH_WEIGHTS_DIR", str(tmp_path / "w"))
     available, reason = ImLPR.availability()
-    assert available and str(tmp_path / "w" / "ImLPR_default.pth") in reason and "--set weights=" in reason
+    assert not available and str(tmp_path / "w" / "ImLPR_default.pth") in reason and "--set weights=" in reason
+    assert ImLPR.availability(ImLPRMethodConfig(weights="random")) == (True, "")
     with pytest.raises(UnavailableError, match=str(tmp_path / "w" / "ImLPR_default.pth")):
         ImLPR(ImLPRMethodConfig())
     with pytest.raises(UnavailableError, match="elsewhere.pth not found"):
