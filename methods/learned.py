@@ -133,15 +133,17 @@ class LearnedMethod(Method):
     def describe(self, scans: Sequence[Scan]) -> np.ndarray:
         """(B, D) float32 L2-normalised descriptors, computed in eval mode without gradients."""
         size = max(1, int(self.config.batch_size))
-        self.network.eval()
-        out = []
-        with torch.no_grad():
-            for start in range(0, len(scans), size):
-                batch = self.inputs(scans[start:start + size]).to(self.device)
-                out.append(self.network(batch).float().cpu().numpy())
+        out = [self.embed(self.inputs(scans[start:start + size])) for start in range(0, len(scans), size)]
         if not out:
             return np.zeros((0, self.descriptor_dim or 0), np.float32)
         return np.ascontiguousarray(np.concatenate(out), dtype=np.float32)
+
+    def embed(self, batch: Any) -> np.ndarray:
+        """The network step alone: descriptors (B, D) float32 of a batch that `inputs` made (timed apart from the
+        projection by `lprbench bench`)."""
+        self.network.eval()
+        with torch.inference_mode():
+            return self.network(batch.to(self.device)).float().cpu().numpy()
 
     @property
     def parameter_count(self) -> int:

@@ -11,7 +11,7 @@ from lprbench import __version__
 from lprbench.errors import LprbenchError
 
 # name -> module of lprbench.cli that defines `add_parser(subparsers)` and `run(args) -> int`
-COMMANDS = ("demo", "info", "simulate", "project", "methods", "run", "score", "table", "plot", "train")
+COMMANDS = ("demo", "info", "simulate", "project", "methods", "run", "score", "table", "plot", "train", "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -171,20 +171,14 @@ class ImLPR(LearnedMethod):
 
     # -- inference -----------------------------------------------------------------------------------------
 
-    def describe(self, scans: Sequence[Scan]) -> np.ndarray:
-        """(B, 8448) float32 unit-norm descriptors of a batch of scans."""
-        size = max(1, int(self.config.batch_size))
-        out = [self.describe_images(self.project(scans[i:i + size])) for i in range(0, len(scans), size)]
-        if not out:
-            return np.zeros((0, self.descriptor_dim), np.float32)
-        return np.concatenate(out)
-
     def describe_images(self, images: np.ndarray) -> np.ndarray:
         """Descriptors of padded range images (B, H, W, 3) in [0, 255] (H, W multiples of 14): (B, D) float32."""
-        batch = images_to_tensor(images).to(self.device)
+        return self.embed(images_to_tensor(images))
+
+    def embed(self, batch: torch.Tensor) -> np.ndarray:
         self.network.eval()
         with torch.inference_mode(), self._autocast():
-            _, descriptor = self.network(batch)
+            _, descriptor = self.network(batch.to(self.device))
         return np.ascontiguousarray(descriptor.float().cpu().numpy())
 
     def _autocast(self):
