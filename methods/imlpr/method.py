@@ -81,7 +81,14 @@ class ImLPR(LearnedMethod):
         if config.precision != "fp32" and device.type != "cuda":
             raise UsageError(f"precision={config.precision} needs a CUDA device (this run uses {device})")
         # The effective weights (a resolved path, or None for an untrained network) are what gets recorded.
-        super().__init__(dataclasses.replace(config, weights=_resolve_weights(config.weights)))
+        config = dataclasses.replace(config, weights=_resolve_weights(config.weights))
+        self._checkpoint = None
+        if config.weights is not None:
+            from .weights import read_checkpoint
+
+            self._checkpoint = read_checkpoint(config.weights)
+            config = _adopt_architecture(config, self._checkpoint.config)
+        super().__init__(config)
 
     @classmethod
     def availability(cls, config: ImLPRMethodConfig | None = None) -> tuple[bool, str]:
@@ -116,7 +123,8 @@ class ImLPR(LearnedMethod):
     def load_weights(self, path: str) -> None:
         from .weights import load_state, read_checkpoint
 
-        checkpoint = read_checkpoint(path)
+        checkpoint = self._checkpoint if self._checkpoint is not None else read_checkpoint(path)
+        self._checkpoint = None  # the tensors now live in the network
         if checkpoint.config is not None:
             stored = checkpoint.config
             differ = [f"{k}={stored[k]!r} (this run: {getattr(self.config, k)!r})"
@@ -190,6 +198,18 @@ class ImLPR(LearnedMethod):
 def images_to_tensor(images: np.ndarray) -> torch.Tensor:
     """(B, H, W, 3) in [0, 255] -> (B, 3, H, W) float32 in [0, 1], as the released evaluation feeds it."""
     return torch.from_numpy(np.ascontiguousarray(np.asarray(images, np.float32).transpose(0, 3, 1, 2)) / 255.0)
+
+
+def _adopt_architecture(config: ImLPRMethodConfig, stored: dict[str, Any] | None) -> ImLPRMethodConfig:
+    """A checkpoint saved by lprbench carries its architecture: every architecture setting left at its default
+    takes the stored value, so `run --weights model.pth` rebuilds what `train` trained. A setting given
+    explicitly that differs from the stored one is refused when the weights are loaded."""
+    if not stored:
+        return config
+    defaults = ImLPRMethodConfig()
+    adopted = {k: stored[k] for k in _ARCHITECTURE
+               if k in stored and getattr(config, k) == getattr(defaults, k) and stored[k] != getattr(config, k)}
+    return dataclasses.replace(config, **adopted) if adopted else config
 
 
 def _resolve_weights(weights: str | None) -> str | None:

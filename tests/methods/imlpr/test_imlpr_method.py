@@ -86,10 +86,11 @@ def test_images_to_tensor_matches_the_released_preprocessing():
 
 
 def test_checkpoint_config_must_match(tmp_path):
+    save_checkpoint(tmp_path / "released.pth", seeded_net(tiny_config()))
+    with pytest.raises(UsageError, match="adapter_layout='released'"):
+        ImLPR(ImLPRMethodConfig(weights=str(tmp_path / "released.pth"), adapter_layout="spatial", **TINY))
     save_checkpoint(tmp_path / "spatial.pth", seeded_net(tiny_config(adapter_layout="spatial")))
-    with pytest.raises(UsageError, match="adapter_layout='spatial'"):
-        ImLPR(ImLPRMethodConfig(weights=str(tmp_path / "spatial.pth"), **TINY))
-    ImLPR(ImLPRMethodConfig(weights=str(tmp_path / "spatial.pth"), adapter_layout="spatial", **TINY))
+    assert ImLPR(ImLPRMethodConfig(weights=str(tmp_path / "spatial.pth"), **TINY)).config.adapter_layout == "spatial"
 
 
 def test_random_weights_are_seeded_and_recorded():
@@ -133,3 +134,16 @@ def test_untrained_network_from_backbone_weights(tmp_path):
         assert torch.equal(v, backbone[k]), k
     init = method.fingerprint()["initialisation"]
     assert init["pretrained_sha256"] == hashlib.sha256((tmp_path / "dinov2_tiny.pth").read_bytes()).hexdigest()
+
+
+def test_a_trained_checkpoint_brings_its_architecture(tmp_path):
+    """`lprbench train` saves the ImLPRConfig beside the tensors; `run --weights` must rebuild that network
+    without the architecture being repeated, and refuse an explicit setting that contradicts it."""
+    net = seeded_net(tiny_config(adapter_every=2))
+    save_checkpoint(tmp_path / "model.pth", net)
+    method = ImLPR(ImLPRMethodConfig(weights=str(tmp_path / "model.pth")))
+    assert (method.config.backbone, method.config.adapter_every, method.config.num_clusters) == ("tiny", 2, 8)
+    for name, value in net.state_dict().items():
+        assert torch.equal(method.network.state_dict()[name], value), name
+    with pytest.raises(UsageError, match="adapter_every"):
+        ImLPR(ImLPRMethodConfig(weights=str(tmp_path / "model.pth"), adapter_every=6))
