@@ -16,8 +16,8 @@ examples:
   lprbench train --method imlpr --dataset 'synth:town?sessions=2&sensor=os1-64&duration=60' --out runs/tiny \\
       --epochs 5 --batch-size 16 --chunk 8 --recipe paper \\
       --set backbone=tiny --set num_clusters=16 --set cluster_dim=16 --set token_dim=32
-  lprbench run --method imlpr --weights runs/tiny/model.pth --set backbone=tiny --set num_clusters=16 \\
-      --set cluster_dim=16 --set token_dim=32 --protocol inter --dataset 'synth:town?sessions=2&sensor=os1-64'
+  lprbench run --method imlpr --weights runs/tiny/model.pth \\
+      --protocol inter --dataset 'synth:town?sessions=2&sensor=os1-64'     # model.pth carries its architecture
 
   # the released recipe on HeLiPR Ouster (batch 2048 in chunks of 64), from the DINOv2 weights
   S=DCC04,DCC05,DCC06,KAIST04,KAIST05,KAIST06,Riverside04,Riverside05,Riverside06
