@@ -1,0 +1,147 @@
+"""Tables and plots from run folders made here with PairResult (the layout `lprbench run` writes)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import subprocess
+import sys
+
+import pytest
+from metrics_slow_reference import loop_session
+
+from lprbench.atomic import write_json
+from lprbench.errors import DataError, UsageError
+from lprbench.metrics import Side, average, evaluate_pair
+from lprbench.tables import load_runs, render
+
+
+def make_run(root, method, protocol="intra", convention="imlpr", noise=0.55, seed=0, extra=None):
+    """A run folder: two sessions scored intra-session (or one inter pair each way)."""
+    run = root / "synth-loop" / method / protocol / f"20260101-00000{seed}"
+    pairs = []
+    sessions = []
+    for i, name in enumerate(("Loop01", "Loop02")):
+        desc, ts, pos = loop_session(320, 16, seed=10 + i, laps=4, noise=noise)
+        sessions.append(Side(name, desc, ts, pos))
+    combos = [(s, s, True) for s in sessions] if protocol != "inter" else \
+        [(sessions[0], sessions[1], False), (sessions[1], sessions[0], False)]
+    for db, q, intra in combos:
+        result = evaluate_pair(db, q, intra=intra, convention=convention)
+        result.save(run / "records" / f"{db.name}__{q.name}")
+        pairs.append(result.metrics)
+    metrics = {"protocol": protocol, "convention": convention, "method": method, "dataset": "synth-loop",
+               "pairs": pairs, "average": average(pairs), **(extra or {})}
+    write_json(run / "metrics.json", metrics)
+    write_json(run / "config.json", {"method": {"method": method}, "protocol": {"name": protocol},
+                                     "convention": {"name": convention}})
+    return run, metrics
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("results")
+    good = make_run(root, "good", noise=0.4, seed=1)
+    bad = make_run(root, "bad", noise=1.6, seed=2)
+    return root, good, bad
+
+
+def test_markdown_table_marks_best_and_second(runs):
+    root, (good_dir, good), (bad_dir, bad) = runs
+    text = render(load_runs([good_dir, bad_dir]), fmt="markdown")
+    assert "| method | Loop01 R@1 | Loop01 F1 | Loop02 R@1 | Loop02 F1 | average R@1 | average F1 |" in text
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in text.splitlines() if line.startswith("| good") or line.startswith("| bad")}
+    values = {"good": [good["pairs"][0]["recall@1"], good["pairs"][0]["max_f1"], good["pairs"][1]["recall@1"],
+                       good["pairs"][1]["max_f1"], good["average"]["recall@1"], good["average"]["max_f1"]],
+              "bad": [bad["pairs"][0]["recall@1"], bad["pairs"][0]["max_f1"], bad["pairs"][1]["recall@1"],
+                      bad["pairs"][1]["max_f1"], bad["average"]["recall@1"], bad["average"]["max_f1"]]}
+    for j in range(6):
+        g, b = values["good"][j], values["bad"][j]
+        assert g > b  # the less noisy method wins every column here
+        assert rows["good"][j] == f"**{g:.3f}**"
+        assert rows["bad"][j] == f"<u>{b:.3f}</u>"
+
+
+def test_latex_and_csv_tables(runs):
+    root, (good_dir, good), (bad_dir, bad) = runs
+    latex = render(load_runs([root]), fmt="latex", metrics=("recall@1", "recall@1%"))
+    assert r"\begin{tabular}{lcccccc}" in latex and r"\multicolumn{2}{c}{Loop01}" in latex
+    assert rf"\textbf{{{good['pairs'][0]['recall@1']:.3f}}}" in latex
+    assert rf"\underline{{{bad['pairs'][0]['recall@1']:.3f}}}" in latex
+    assert r"R@1\%" in latex
+    table = list(csv.reader(io.StringIO(render(load_runs([good_dir]), fmt="csv", digits=4))))
+    assert table[0] == ["table", "method", "Loop01 R@1", "Loop01 F1", "Loop02 R@1", "Loop02 F1", "average R@1",
+                        "average F1"]
+    assert table[1][1] == "good" and float(table[1][2]) == round(good["pairs"][0]["recall@1"], 4)
+
+
+def test_runs_of_other_protocols_get_their_own_table(runs, tmp_path):
+    root, (good_dir, _), _ = runs
+    inter_dir, _ = make_run(tmp_path, "good", protocol="inter", seed=3)
+    text = render(load_runs([good_dir, inter_dir]))
+    assert "**intra protocol, imlpr convention, synth-loop**" in text
+    assert "**inter protocol, imlpr convention, synth-loop**" in text
+    assert "Loop01-02 R@1" in text and "Loop02-01 R@1" in text
+
+
+def test_table_input_errors(runs, tmp_path):
+    root, (good_dir, _), _ = runs
+    with pytest.raises(UsageError, match="unknown metric 'recall@3'"):
+        render(load_runs([good_dir]), metrics=("recall@3",))
+    with pytest.raises(DataError, match="no such run folder"):
+        load_runs([tmp_path / "missing"])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError, match="no metrics.json"):
+        load_runs([tmp_path / "empty"])
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "metrics.json").write_text("{not json")
+    with pytest.raises(DataError, match="not readable JSON"):
+        load_runs([broken])
+
+
+def test_table_command(runs, capsys):
+    from lprbench.cli import table
+
+    root, (good_dir, _), (bad_dir, _) = runs
+    parser = argparse.ArgumentParser()
+    table.add_parser(parser.add_subparsers())
+    args = parser.parse_args(["table", "--results", str(good_dir), str(bad_dir), "--metric", "recall@5,max_f1"])
+    assert args.func(args) == 0
+    assert "Loop01 R@5" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("kind", ["pr", "f1-recall", "trajectory"])
+@pytest.mark.parametrize("suffix,magic", [(".png", b"\x89PNG"), (".pdf", b"%PDF")])
+def test_plots_write_files(runs, tmp_path, kind, suffix, magic):
+    from lprbench.plots import plot
+
+    root, (good_dir, _), (bad_dir, _) = runs
+    out = plot(kind, [good_dir, bad_dir], tmp_path / f"fig{suffix}")
+    assert out.read_bytes()[:4] == magic
+
+
+def test_yaw_plot_and_plot_errors(runs, tmp_path):
+    from lprbench.plots import plot
+
+    root, (good_dir, _), _ = runs
+    yaw_dir, _ = make_run(tmp_path, "good", protocol="yaw_sweep", convention="imlpr", seed=4, extra={
+        "yaw": {"angles_deg": [0, 90, 180, 270], "ar@1": [0.9, 0.88, 0.91, None], "sigma_pp": 1.2}})
+    assert plot("yaw", [yaw_dir], tmp_path / "yaw.png").stat().st_size > 0
+    with pytest.raises(DataError, match="no yaw sweep"):
+        plot("yaw", [good_dir], tmp_path / "x.png")
+    with pytest.raises(UsageError, match=r"\.png or \.pdf"):
+        plot("pr", [good_dir], tmp_path / "x.svg")
+    with pytest.raises(UsageError, match="unknown pair"):
+        plot("pr", [good_dir], tmp_path / "x.png", pair="Nope__Nope")
+    pnv_dir, _ = make_run(tmp_path, "good", protocol="inter", convention="pnv", seed=5)
+    with pytest.raises(UsageError, match="defines no precision/recall curve"):
+        plot("f1-recall", [pnv_dir], tmp_path / "x.png")
+
+
+def test_tables_and_plots_read_files_only_without_torch():
+    code = ("import sys, lprbench.tables, lprbench.plots, lprbench.cli.table, lprbench.cli.plot;"
+            "assert 'torch' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True)
