@@ -1,0 +1,46 @@
+"""`lprbench table`: result tables in the paper's form from run folders."""
+
+from __future__ import annotations
+
+import argparse
+
+from lprbench.tables import DEFAULT_METRICS, FORMATS, TABLE_METRICS, load_runs, render
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "table", help="tables of results (per-sequence R@1 and F1, average) from run folders",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Print the results of run folders as the paper's tables: one row per method (run), per "
+                    "sequence (pair) the chosen metrics, then the run's average. In markdown and LaTeX the "
+                    "best value of each column is bold and the second underlined. Runs of different "
+                    "protocols, conventions or datasets go to separate tables. Only the run folders' files "
+                    "are read.",
+        epilog="examples:\n"
+               "  lprbench table --results results/synth-town/scancontext/intra/latest\n"
+               "  lprbench table --results results/helipr-Roundabout --format latex\n"
+               "  lprbench table --results runA runB --metric recall@1 --metric recall@1% --metric max_f1\n"
+               "  lprbench table --results runA --format csv --out table.csv\n"
+               f"\nmetrics: {', '.join(TABLE_METRICS)}")
+    p.add_argument("--results", nargs="+", required=True, metavar="DIR",
+                   help="run folders, or folders holding run folders (searched recursively)")
+    p.add_argument("--format", choices=FORMATS, default="markdown", help="output format (default markdown)")
+    p.add_argument("--metric", action="append", metavar="KEY",
+                   help=f"metric column, repeatable or comma-separated (default: {','.join(DEFAULT_METRICS)})")
+    p.add_argument("--digits", type=int, default=3, help="decimals printed (default 3, as the paper)")
+    p.add_argument("--out", metavar="FILE", help="write the table to FILE instead of printing it")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    metrics = tuple(m.strip() for chunk in (args.metric or [",".join(DEFAULT_METRICS)])
+                    for m in chunk.split(",") if m.strip())
+    text = render(load_runs(args.results), fmt=args.format, metrics=metrics, digits=args.digits)
+    if args.out:
+        from lprbench.atomic import write_text
+
+        write_text(args.out, text)
+        print(f"table written to {args.out}")
+    else:
+        print(text, end="")
+    return 0

@@ -1,0 +1,168 @@
+"""The paper's figures from run folders (files only): curves are re-derived from the per-query records.
+
+    pr          precision-recall curves of several runs, one axes per pair (sequence), the max-F1 point marked
+    f1-recall   F1 over recall, same layout
+    yaw         AR@1 over the database rotation of yaw_sweep runs, sigma (percentage points) in the legend
+    trajectory  the query positions of a pair: true positives green, false positives red (with a line to the
+                wrong match), others grey; accepted at the pair's max-F1 threshold
+
+The output format follows the --out suffix (.png or .pdf). matplotlib runs headless (Agg).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from lprbench.errors import DataError, UsageError, choices_message
+from lprbench.metrics import PairResult, get_convention
+from lprbench.tables import Run, load_runs
+
+KINDS = ("pr", "f1-recall", "yaw", "trajectory")
+SUFFIXES = (".png", ".pdf")
+
+
+def plot(kind: str, run_paths: list[str], out: str, pair: str | None = None) -> Path:
+    """Draw `kind` for the runs and write it to `out`; returns the path written."""
+    if kind not in KINDS:
+        raise UsageError(choices_message("plot", kind, KINDS))
+    out_path = Path(out)
+    if out_path.suffix.lower() not in SUFFIXES:
+        raise UsageError(f"--out must end in .png or .pdf (the format follows the suffix), got {out!r}")
+    runs = load_runs(run_paths)
+    if not runs:
+        raise UsageError("no run folders given")
+    plt = _pyplot()
+    fig = {"pr": _curves, "f1-recall": _curves, "yaw": _yaw, "trajectory": _trajectory}[kind](plt, runs, kind,
+                                                                                            pair)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    from lprbench.atomic import atomic_path
+
+    with atomic_path(out_path, suffix=out_path.suffix) as tmp:
+        fig.savefig(tmp, format=out_path.suffix[1:].lower(), bbox_inches="tight", dpi=150)
+    plt.close(fig)
+    return out_path
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _pairs(run: Run) -> dict[str, PairResult]:
+    dirs = run.record_dirs()
+    if not dirs:
+        raise DataError(run.path / "records", "no per-pair records: curves need the records of the run")
+    return {d.name: PairResult.load(d) for d in dirs}
+
+
+def _selected(runs: list[Run], pair: str | None) -> tuple[list[str], list[dict[str, PairResult]]]:
+    loaded = [_pairs(r) for r in runs]
+    names: list[str] = []
+    for pairs in loaded:
+        names += [n for n in pairs if n not in names]
+    if pair is not None:
+        if not any(pair in pairs for pairs in loaded):
+            raise UsageError(choices_message("pair", pair, names))
+        names = [pair]
+    return names, loaded
+
+
+def _grid(plt, n: int, size: float = 4.0):
+    cols = min(3, n)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(size * cols, size * rows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    return fig, list(axes.flat[:n])
+
+
+def _curves(plt, runs: list[Run], kind: str, pair: str | None):
+    names, loaded = _selected(runs, pair)
+    fig, axes = _grid(plt, len(names))
+    for ax, name in zip(axes, names):
+        for run, pairs in zip(runs, loaded):
+            if name not in pairs:
+                continue
+            result = pairs[name]
+            convention = get_convention(result.params["convention"])
+            curve = convention.curve(result.records, result.params)
+            if curve is None:
+                raise UsageError(f"{run.path}: convention {convention.name!r} defines no precision/recall curve "
+                                 f"(no F1); score with imlpr, logg3d or standard")
+            order = np.argsort(curve.recall, kind="stable")
+            x = curve.recall[order]
+            y = (curve.precision if kind == "pr" else curve.f1)[order]
+            best = int(np.argmax(curve.f1)) if curve.f1.size else None
+            line, = ax.plot(x, y, label=f"{run.label} (F1 {curve.f1.max():.3f})" if curve.f1.size else run.label)
+            if best is not None:
+                ax.plot(curve.recall[best], (curve.precision if kind == "pr" else curve.f1)[best], "o",
+                        color=line.get_color())
+        ax.set_title(name)
+        ax.set_xlabel("recall")
+        ax.set_ylabel("precision" if kind == "pr" else "F1")
+        ax.set_xlim(0, 1.02)
+        ax.set_ylim(0, 1.05)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower left")
+    return fig
+
+
+def _yaw(plt, runs: list[Run], kind: str, pair: str | None):
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for run in runs:
+        yaw = run.metrics.get("yaw")
+        if not isinstance(yaw, dict) or "angles_deg" not in yaw or "ar@1" not in yaw:
+            raise DataError(run.path / "metrics.json", "has no yaw sweep (a 'yaw' entry with angles_deg and "
+                                                       "ar@1): plot yaw needs runs of the yaw_sweep protocol")
+        angles = np.asarray(yaw["angles_deg"], dtype=float)
+        ar1 = np.asarray([np.nan if v is None else v for v in yaw["ar@1"]], dtype=float)
+        sigma = yaw.get("sigma_pp")
+        label = run.label + (f" (σ {sigma:.3f} pp)" if isinstance(sigma, (int, float)) else "")
+        ax.plot(angles, ar1, "o-", label=label)
+    ax.set_xlabel("database rotation about z (deg)")
+    ax.set_ylabel("AR@1")
+    ax.set_xticks(np.arange(0, 361, 45))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def _trajectory(plt, runs: list[Run], kind: str, pair: str | None):
+    names, loaded = _selected(runs, pair)
+    name = names[0]
+    present = [(run, pairs[name]) for run, pairs in zip(runs, loaded) if name in pairs]
+    fig, axes = _grid(plt, len(present), size=5.0)
+    for ax, (run, result) in zip(axes, present):
+        rec, m = result.records, result.metrics
+        ev = rec.evaluated
+        threshold = m.get("max_f1_threshold")
+        accepted = ev & np.isfinite(rec.top1_distance)
+        curve = get_convention(result.params["convention"]).curve(rec, result.params)
+        if threshold is not None and curve is not None:  # accepted as the convention's sweep accepts
+            accepted &= rec.top1_distance < threshold if curve.accept == "<" else rec.top1_distance <= threshold
+        tp = accepted & rec.correct
+        fp = accepted & ~rec.correct
+        db = rec.database_position
+        ax.plot(db[:, 0], db[:, 1], "-", color="0.8", lw=0.8, zorder=1)
+        q = rec.query_position
+        ax.scatter(q[~(tp | fp), 0], q[~(tp | fp), 1], s=3, color="0.55", label="not accepted / skipped", zorder=2)
+        ax.scatter(q[tp, 0], q[tp, 1], s=4, color="tab:green", label=f"true positive ({int(tp.sum())})", zorder=3)
+        if fp.any():
+            match = db[rec.top1_id[fp]]
+            for a, b in zip(q[fp], match):
+                ax.plot([a[0], b[0]], [a[1], b[1]], "-", color="tab:red", lw=0.5, alpha=0.5, zorder=3)
+        ax.scatter(q[fp, 0], q[fp, 1], s=12, color="tab:red", label=f"false positive ({int(fp.sum())})", zorder=4)
+        thr = "top-1 of every evaluated query" if threshold is None else f"accepted at the max-F1 threshold {threshold:.3f}"
+        ax.set_title(f"{run.label}: {name}\n{thr}", fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.legend(fontsize=7, loc="best")
+    return fig

@@ -1,0 +1,279 @@
+"""Result tables in the paper's form, from run folders (files only: nothing is searched or extracted again).
+
+    from lprbench.tables import load_runs, render
+    print(render(load_runs(["results/synth-town/scancontext/intra/latest"]), fmt="markdown"))
+
+Rows are methods (one per run), columns the pairs of the protocol ("sequences": a session for intra-session
+pairs, `Roundabout01-02` for an inter-session pair, with the radius or yaw angle of the `thresholds` and
+`yaw_sweep` protocols) with the chosen metrics (default R@1 and max F1, as the paper prints them), then the
+run's average. In markdown and LaTeX the best value of each column is bold and the second underlined
+(every metric here is better when larger). Runs of different protocols, conventions or datasets are never
+mixed in one table: each group gets its own table.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lprbench.errors import DataError, UsageError, choices_message
+from lprbench.metrics import METRIC_KEYS
+
+FORMATS = ("markdown", "latex", "csv")
+DEFAULT_METRICS = ("recall@1", "max_f1")
+LABELS = {"recall@1": "R@1", "recall@5": "R@5", "recall@10": "R@10", "recall@25": "R@25", "recall@1%": "R@1%",
+          "recall@0.1%": "R@0.1%", "max_f1": "F1", "max_f1_threshold": "F1 thr.", "auc": "AUC", "ap": "AP",
+          "recall@100%precision": "R@100%P", "grid_coverage": "grid cov."}
+TABLE_METRICS = tuple(k for k in METRIC_KEYS if k != "max_f1_threshold")
+
+
+@dataclass
+class Run:
+    """One run folder as written by `lprbench run` / `lprbench score`."""
+
+    path: Path
+    method: str
+    protocol: str
+    convention: str
+    dataset: str
+    pairs: list[dict[str, Any]]
+    average: dict[str, Any]
+    metrics: dict[str, Any] = field(repr=False)
+    config: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def label(self) -> str:
+        return self.method
+
+    def record_dirs(self) -> list[Path]:
+        """The per-pair record folders, in name order."""
+        root = self.path / "records"
+        return sorted(p for p in root.iterdir() if (p / "pair.json").is_file()) if root.is_dir() else []
+
+
+def load_run(path: str | os.PathLike) -> Run:
+    path = Path(path)
+    metrics_path = path / "metrics.json"
+    metrics = _read_json(metrics_path)
+    config = _read_json(path / "config.json") if (path / "config.json").is_file() else {}
+    for key in ("pairs", "average"):
+        if key not in metrics:
+            raise DataError(metrics_path, f"has no {key!r}: not an lprbench metrics file")
+    if not isinstance(metrics["pairs"], list):
+        raise DataError(metrics_path, "'pairs' must be a list")
+    method = metrics.get("method") or _name(config.get("method")) or path.parent.parent.parent.name
+    protocol = metrics.get("protocol") or _name(config.get("protocol")) or "?"
+    convention = metrics.get("convention") or _name(config.get("convention")) or "?"
+    return Run(path, str(method), str(protocol), str(convention), str(metrics.get("dataset") or "?"),
+               metrics["pairs"], metrics["average"] or {}, metrics, config)
+
+
+def load_runs(paths: list[str | os.PathLike]) -> list[Run]:
+    """Run folders named directly, or found below the given folders (each run once, `latest` links included
+    only when named)."""
+    runs: list[Run] = []
+    seen: set[Path] = set()
+    for given in paths:
+        p = Path(given)
+        if not p.exists():
+            raise DataError(p, "no such run folder")
+        if (p / "metrics.json").is_file():
+            found = [p]
+        else:
+            found = sorted(m.parent for m in p.rglob("metrics.json") if not _hidden(m.relative_to(p)))
+            if not found:
+                raise DataError(p, "holds no run folder (no metrics.json below it)")
+        for run_dir in found:
+            real = run_dir.resolve()
+            if real not in seen:
+                seen.add(real)
+                runs.append(load_run(run_dir))
+    return runs
+
+
+def _hidden(rel: Path) -> bool:
+    """Staging folders of unfinished runs (.<name>.partial-<pid>) and `latest` links are skipped when
+    searching: the real folders are found anyway."""
+    return any(part.startswith(".") or part == "latest" for part in rel.parts)
+
+
+def _read_json(path: Path) -> dict:
+    if not path.is_file():
+        raise DataError(path, "missing")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DataError(path, f"not readable JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise DataError(path, "must hold a JSON object")
+    return data
+
+
+def _name(section) -> str | None:
+    if isinstance(section, dict):
+        return section.get("name") or section.get("method")
+    return section if isinstance(section, str) else None
+
+
+# ------------------------------------------------------------------------------------------------ layout
+def pair_label(pair: dict[str, Any]) -> str:
+    """The paper's sequence name: `Town01` (intra), `Roundabout01-02` (inter), plus the protocol's tags."""
+    db, q = str(pair.get("database", "?")), str(pair.get("query", "?"))
+    if db == q:
+        label = db
+    else:
+        common = os.path.commonprefix([db, q])
+        while common and common[-1].isdigit():  # keep the whole session number: Town01-02, not Town0-1-2
+            common = common[:-1]
+        label = f"{db}-{q[len(common):]}" if common and common != q else f"{db}-{q}"
+    if pair.get("dataset"):
+        label = f"{pair['dataset']}/{label}"
+    if pair.get("radius") is not None and "radius" in pair.get("_tags", ()):
+        label += f" {pair['radius']:g} m"
+    if pair.get("yaw_deg") is not None:
+        label += f" {pair['yaw_deg']:g}°"
+    return label
+
+
+def _tagged(run: Run) -> list[tuple[str, dict]]:
+    """(label, pair) of a run; the radius appears in a label only when the run's pairs differ in radius."""
+    radii = {p.get("radius") for p in run.pairs}
+    out = []
+    for p in run.pairs:
+        p = dict(p, _tags=("radius",) if len(radii) > 1 else ())
+        out.append((pair_label(p), p))
+    return out
+
+
+@dataclass
+class Table:
+    title: str
+    columns: list[tuple[str, str]]  # (group = sequence or "average", metric key)
+    rows: list[tuple[str, list[float | None]]]
+
+
+def build_tables(runs: list[Run], metrics: tuple[str, ...] = DEFAULT_METRICS) -> list[Table]:
+    for m in metrics:
+        if m not in TABLE_METRICS:
+            raise UsageError(choices_message("metric", m, TABLE_METRICS))
+    if not runs:
+        raise UsageError("no run folders given")
+    groups: dict[tuple[str, str, str], list[Run]] = {}
+    for run in runs:
+        groups.setdefault((run.protocol, run.convention, run.dataset), []).append(run)
+    tables = []
+    for (protocol, convention, dataset), members in groups.items():
+        sequences: list[str] = []
+        values: list[dict[str, dict]] = []
+        for run in members:
+            by_label = {}
+            for label, pair in _tagged(run):
+                by_label[label] = pair
+                if label not in sequences:
+                    sequences.append(label)
+            values.append(by_label)
+        columns = [(s, m) for s in sequences for m in metrics] + [("average", m) for m in metrics]
+        rows = []
+        labels = _row_labels(members)
+        for run, label, by_label in zip(members, labels, values):
+            cells = [_number(by_label.get(s, {}).get(m)) for s, m in columns[:-len(metrics)]]
+            cells += [_number(run.average.get(m)) for m in metrics]
+            rows.append((label, cells))
+        tables.append(Table(f"{protocol} protocol, {convention} convention, {dataset}", columns, rows))
+    return tables
+
+
+def _row_labels(runs: list[Run]) -> list[str]:
+    """Method names; a method with several runs in one table gets its run folder name too."""
+    counts: dict[str, int] = {}
+    for r in runs:
+        counts[r.method] = counts.get(r.method, 0) + 1
+    return [r.method if counts[r.method] == 1 else f"{r.method} ({r.path.name})" for r in runs]
+
+
+def _number(value) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def _ranks(values: list[float | None]) -> list[int | None]:
+    """0 for the best value(s) of a column, 1 for the second, None otherwise (larger is better)."""
+    distinct = sorted({v for v in values if v is not None}, reverse=True)
+    places = {v: i for i, v in enumerate(distinct[:2])}
+    return [places.get(v) if v is not None else None for v in values]
+
+
+# ------------------------------------------------------------------------------------------------ render
+def render(runs: list[Run], fmt: str = "markdown", metrics: tuple[str, ...] = DEFAULT_METRICS,
+           digits: int = 3) -> str:
+    if fmt not in FORMATS:
+        raise UsageError(choices_message("table format", fmt, FORMATS))
+    tables = build_tables(runs, metrics)
+    return "\n\n".join({"markdown": _markdown, "latex": _latex, "csv": _csv}[fmt](t, digits) for t in tables) + "\n"
+
+
+def _cells(table: Table, digits: int, best: str, second: str) -> list[list[str]]:
+    ranked = [_ranks([row[1][j] for row in table.rows]) for j in range(len(table.columns))]
+    out = []
+    for i, (_, cells) in enumerate(table.rows):
+        line = []
+        for j, v in enumerate(cells):
+            text = "-" if v is None else f"{v:.{digits}f}"
+            if ranked[j][i] == 0 and len(table.rows) > 1:
+                text = best.format(text)
+            elif ranked[j][i] == 1:
+                text = second.format(text)
+            line.append(text)
+        out.append(line)
+    return out
+
+
+def _header(table: Table) -> list[str]:
+    return [f"{seq} {LABELS[m]}" for seq, m in table.columns]
+
+
+def _markdown(table: Table, digits: int) -> str:
+    cells = _cells(table, digits, "**{}**", "<u>{}</u>")
+    head = ["method", *_header(table)]
+    lines = [f"**{table.title}**", "", "| " + " | ".join(head) + " |", "|" + "|".join(["---"] + [":-:"] * (len(head) - 1)) + "|"]
+    lines += ["| " + " | ".join([name, *row]) + " |" for (name, _), row in zip(table.rows, cells)]
+    return "\n".join(lines)
+
+
+def _latex_escape(text: str) -> str:
+    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"),
+                 ("°", r"$^\circ$")):
+        text = text.replace(a, b)
+    return text
+
+
+def _latex(table: Table, digits: int) -> str:
+    cells = _cells(table, digits, r"\textbf{{{}}}", r"\underline{{{}}}")
+    metrics_per_group: list[tuple[str, int]] = []
+    for seq, _ in table.columns:
+        if metrics_per_group and metrics_per_group[-1][0] == seq:
+            metrics_per_group[-1] = (seq, metrics_per_group[-1][1] + 1)
+        else:
+            metrics_per_group.append((seq, 1))
+    spec = "l" + "c" * len(table.columns)
+    groups = " & ".join(rf"\multicolumn{{{n}}}{{c}}{{{_latex_escape(seq)}}}" for seq, n in metrics_per_group)
+    metric_row = " & ".join(_latex_escape(LABELS[m]) for _, m in table.columns)
+    lines = [f"% {_latex_escape(table.title)}", rf"\begin{{tabular}}{{{spec}}}", r"\hline",
+             rf"Method & {groups} \\", rf" & {metric_row} \\", r"\hline"]
+    lines += [rf"{_latex_escape(name)} & {' & '.join(row)} \\" for (name, _), row in zip(table.rows, cells)]
+    lines += [r"\hline", r"\end{tabular}"]
+    return "\n".join(lines)
+
+
+def _csv(table: Table, digits: int) -> str:
+    import csv
+    import io
+
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["table", "method", *_header(table)])
+    for name, cells in table.rows:
+        writer.writerow([table.title, name, *("" if v is None else f"{v:.{digits}f}" for v in cells)])
+    return buf.getvalue().rstrip("\n")
