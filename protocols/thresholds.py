@@ -8,9 +8,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from lprbench.errors import UsageError
+from lprbench.metrics import get_convention
 from lprbench.protocols.base import Outcome, Protocol
-from lprbench.retrieval import CachedSearch, L2Search
 from lprbench.protocols.intra import IntraConfig, intra_pairs
+from lprbench.retrieval import CachedSearch, L2Search
 
 
 @dataclass
@@ -23,6 +25,9 @@ class Thresholds(Protocol):
     Config = ThresholdsConfig
 
     def evaluate(self, source, *, convention: str, search=None, progress: bool = False) -> Outcome:
+        if get_convention(convention).own_radius:
+            raise UsageError(f"the thresholds protocol varies the positive radius, but convention {convention!r} "
+                             "fixes its own; use imlpr, pnv or standard")
         dataset = self.single_dataset(source)
         # the retrieval does not depend on the radius: search each session once, re-score it per radius
         search = CachedSearch(search if search is not None else L2Search(), size=len(dataset.sessions))

@@ -129,6 +129,13 @@ def test_thresholds_rescore_every_radius_from_one_extraction(dataset, dirs):
     assert pairs[0]["recall@1"] <= pairs[2]["recall@1"]  # a wider radius accepts at least as many matches
 
 
+def test_thresholds_refuse_a_convention_with_its_own_radius(dataset, dirs):
+    cache, out = dirs
+    with pytest.raises(UsageError, match="logg3d"):
+        pipeline.run(ToyL2(), "thresholds", dataset, convention="logg3d", out=out, cache=cache, progress=False,
+                     echo=quiet)
+
+
 def test_yaw_sweep_reports_ar1_per_angle_and_sigma(dataset, dirs):
     cache, out = dirs
     protocol = create_protocol("yaw_sweep", {"step_deg": "90"})
