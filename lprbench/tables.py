@@ -277,3 +277,92 @@ def _csv(table: Table, digits: int) -> str:
     for name, cells in table.rows:
         writer.writerow([table.title, name, *("" if v is None else f"{v:.{digits}f}" for v in cells)])
     return buf.getvalue().rstrip("\n")
+
+
+# ----------------------------------------------------------------------------------------------- ablations
+def ablation_runs(name: str, runs: list[Run]) -> list[tuple[str, Run | None]]:
+    """(row label, run) for each variant of the paper's ablation `name` (protocols/ablations.py). A run belongs
+    to the most specific variant it matches: its inter-session method settings equal the variant's evaluation
+    overrides and, for what only training changes, its weights' `train_config.json` (written by
+    `lprbench train` beside model.pth) records the variant's training settings; a variant with no setting is
+    the default model. None where no run belongs to a variant; two runs for one variant are refused."""
+    from lprbench.protocols.ablations import ABLATION_PROTOCOL, get_ablation
+
+    variants = get_ablation(name)
+    owner: dict[str, list[Run]] = {v.label: [] for v in variants}
+    for run in runs:
+        if run.protocol != ABLATION_PROTOCOL:
+            continue
+        matching = [v for v in variants if v.method == run.method
+                    and _settings_match(_method_config(run), v.overrides)
+                    and _settings_match(_training_config(run), v.training)]
+        if matching:
+            best = max(matching, key=lambda v: len(v.overrides) + len(v.training))
+            owner[best.label].append(run)
+    rows = []
+    for variant in variants:
+        found = owner[variant.label]
+        if len(found) > 1:
+            raise UsageError(f"ablation {name}: {variant.label} matches several runs "
+                             f"({', '.join(str(r.path) for r in found)}); give the run folders of one study")
+        rows.append((f"{variant.label} {variant.description}", found[0] if found else None))
+    return rows
+
+
+def render_ablation(name: str, runs: list[Run], fmt: str = "markdown",
+                    metrics: tuple[str, ...] = DEFAULT_METRICS, digits: int = 3) -> str:
+    """The paper's ablation table: one row per variant, per dataset the run's average metrics, then their mean
+    over datasets (each variant's runs are one run folder per dataset)."""
+    if fmt not in FORMATS:
+        raise UsageError(choices_message("table format", fmt, FORMATS))
+    by_dataset: dict[str, list[Run]] = {}
+    for run in runs:
+        by_dataset.setdefault(run.dataset, []).append(run)
+    per_dataset = {d: dict(ablation_runs(name, members)) for d, members in by_dataset.items()}
+    labels = [label for label, _ in ablation_runs(name, [])]
+    datasets = sorted(per_dataset)
+    columns = [(d, m) for d in datasets for m in metrics] + [("average", m) for m in metrics]
+    rows = []
+    for label in labels:
+        cells = [_number(per_dataset[d][label].average.get(m)) if per_dataset[d][label] else None
+                 for d, m in columns[:-len(metrics)]]
+        means = []
+        for i, m in enumerate(metrics):
+            values = [c for c in cells[i::len(metrics)] if c is not None]
+            means.append(sum(values) / len(values) if values and len(values) == len(datasets) else None)
+        rows.append((label, cells + means))
+    table = Table(f"ablation {name}: {ABLATION_TITLE}", columns, rows)
+    return {"markdown": _markdown, "latex": _latex, "csv": _csv}[fmt](table, digits) + "\n"
+
+
+ABLATION_TITLE = "inter-session averages per dataset; a blank cell has no matching run"
+
+
+def _method_config(run: Run) -> dict[str, Any]:
+    method = run.config.get("method")
+    return dict(method.get("config", {})) if isinstance(method, dict) else {}
+
+
+def _training_config(run: Run) -> dict[str, Any]:
+    weights = _method_config(run).get("weights")
+    if not weights:
+        return {}
+    recorded = Path(weights).parent / "train_config.json"
+    if not recorded.is_file():
+        return {}
+    task = _read_json(recorded).get("task", {})
+    return dict(task.get("training", {})) if isinstance(task, dict) else {}
+
+
+def _settings_match(actual: dict[str, Any], wanted: dict[str, str]) -> bool:
+    """Each wanted `key=value` string equals the recorded value (compared as the CLI would spell it)."""
+    def spelled(value) -> str:
+        if isinstance(value, bool):
+            return str(value).lower()
+        if isinstance(value, float) and value.is_integer():
+            return str(int(value))
+        if isinstance(value, (list, tuple)):
+            return ",".join(spelled(v) for v in value)
+        return str(value)
+
+    return all(key in actual and spelled(actual[key]) == value for key, value in wanted.items())

@@ -77,12 +77,17 @@ ABLATIONS: dict[str, list[Variant]] = {
 }
 
 
+# what each table ablates, as users name it (`lprbench table --ablation adapter`)
+ALIASES = {"channels": "ExpA", "input": "ExpB", "adapter": "ExpC", "augmentation": "ExpD", "backbone": "ExpE"}
+
+
 def get_ablation(name: str) -> list[Variant]:
     from lprbench.errors import UsageError, choices_message
 
-    if name not in ABLATIONS:
-        raise UsageError(choices_message("ablation", name, ABLATIONS))
-    return ABLATIONS[name]
+    key = ALIASES.get(name, name)
+    if key not in ABLATIONS:
+        raise UsageError(choices_message("ablation", name, [*ABLATIONS, *ALIASES]))
+    return ABLATIONS[key]
 
 
 def unsupported(variant: Variant) -> list[str]:

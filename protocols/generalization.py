@@ -5,21 +5,14 @@ how). Each pair carries its `dataset`; the summary holds each dataset's average.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from lprbench.metrics import average
 from lprbench.protocols.base import Outcome, Protocol
 from lprbench.protocols.intra import IntraConfig, intra_pairs
 
 
-@dataclass
-class GeneralizationConfig(IntraConfig):
-    pass
-
-
 class Generalization(Protocol):
     name = "generalization"
-    Config = GeneralizationConfig
+    Config = IntraConfig  # the intra-session windows, applied to every dataset
     multi_dataset = True
 
     def evaluate(self, source, *, convention: str, search=None, progress: bool = False) -> Outcome:

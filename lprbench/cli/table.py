@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from lprbench.tables import DEFAULT_METRICS, FORMATS, TABLE_METRICS, load_runs, render
+from lprbench.protocols.ablations import ABLATIONS, ALIASES
+from lprbench.tables import DEFAULT_METRICS, FORMATS, TABLE_METRICS, load_runs, render, render_ablation
 
 
 def add_parser(subparsers) -> None:
@@ -21,8 +22,13 @@ def add_parser(subparsers) -> None:
                "  lprbench table --results results/helipr-Roundabout --format latex\n"
                "  lprbench table --results runA runB --metric recall@1 --metric recall@1% --metric max_f1\n"
                "  lprbench table --results runA --format csv --out table.csv\n"
+               "  lprbench table --ablation adapter --results results/   # the paper's ExpC from inter runs\n"
                f"\nmetrics: {', '.join(TABLE_METRICS)}")
-    p.add_argument("--results", nargs="+", required=True, metavar="DIR",
+    p.add_argument("--ablation", metavar="NAME",
+                   help="the paper's ablation table: " + ", ".join([*ABLATIONS, *(f"{a} ({e})" for a, e in
+                                                                                ALIASES.items())])
+                        + "; rows are matched to the inter-session runs found under --results")
+    p.add_argument("--results", nargs="+", default=["results"], metavar="DIR",
                    help="run folders, or folders holding run folders (searched recursively)")
     p.add_argument("--format", choices=FORMATS, default="markdown", help="output format (default markdown)")
     p.add_argument("--metric", action="append", metavar="KEY",
@@ -35,7 +41,11 @@ def add_parser(subparsers) -> None:
 def run(args) -> int:
     metrics = tuple(m.strip() for chunk in (args.metric or [",".join(DEFAULT_METRICS)])
                     for m in chunk.split(",") if m.strip())
-    text = render(load_runs(args.results), fmt=args.format, metrics=metrics, digits=args.digits)
+    runs = load_runs(args.results)
+    if args.ablation:
+        text = render_ablation(args.ablation, runs, fmt=args.format, metrics=metrics, digits=args.digits)
+    else:
+        text = render(runs, fmt=args.format, metrics=metrics, digits=args.digits)
     if args.out:
         from lprbench.atomic import write_text
 

@@ -46,7 +46,7 @@ def dirs(tmp_path):
 
 
 def quiet(_):
-    pass
+    """An echo that prints nothing."""
 
 
 def test_run_writes_a_complete_run_folder(dataset, dirs):
