@@ -28,6 +28,9 @@ from lprbench.errors import UsageError
 from lprbench.methods.base import Method, MethodConfig
 
 
+RANDOM_WEIGHTS = "random"  # `weights=random`: the untrained network (what `lprbench train` starts from)
+
+
 @dataclasses.dataclass
 class LearnedConfig(MethodConfig):
     seed: int = 0  # seeds the random initialisation (and any deterministic sampling of the input)
@@ -103,7 +106,7 @@ class LearnedMethod(Method):
         with seeded(self.config.seed):
             self.network = self.build_network()
         self.weights_sha256: str | None = None
-        if self.config.weights:
+        if self.config.weights and self.config.weights != RANDOM_WEIGHTS:
             self.load_weights(self.config.weights)
         self.network.to(self.device).eval()
 
