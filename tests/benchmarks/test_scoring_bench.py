@@ -5,7 +5,9 @@ trajectory with revisits). Targets: <= 30 s and <= 3 GB peak memory on 2 cores, 
 released structure (a descriptor KD-tree queried per query, the positives' KD-tree rebuilt per query, a
 per-threshold loop), which is timed on a random subsample of queries and extrapolated, with identical R@1 and
 max F1 on that subsample. Each fast run is a fresh process; its peak memory is VmHWM (the kernel's resident
-high-water mark), reset once the data are built (the `after data` figure) and read after scoring.
+high-water mark), reset once the data are built and read after scoring. Each run also times one
+2048 x 2048 x 8448 product first: the machine's state (0.77 s on the idle 2-core development machine; the
+search performs the equivalent of 27 of them, the symmetric half of 15000^2 x 8448).
 """
 
 from __future__ import annotations
@@ -49,6 +51,11 @@ def _worker(out: str) -> None:
     desc, ts, pos = loop_session(**DATA)
     data_s = time.perf_counter() - t0
     data_mib = _vm("VmRSS")
+    calib = desc[:2048]  # the machine's state now: one 2048 x 2048 x 8448 product (idle 2 cores here: 0.77 s)
+    t0 = time.perf_counter()
+    calib @ desc[2048:4096].T
+    gemm_s = time.perf_counter() - t0
+    del calib
     with open("/proc/self/clear_refs", "w") as f:  # reset the high-water mark: measure scoring alone
         f.write("5")
     s = Side("loop", desc, ts, pos)
@@ -58,7 +65,7 @@ def _worker(out: str) -> None:
     rec = result.records
     np.savez(out, skip=rec.skip, top1=rec.top1_id, top1_distance=rec.top1_distance, correct=rec.correct,
              first_hit_rank=rec.first_hit_rank)
-    print(json.dumps({"score_s": score_s, "cpu_s": cpu_s, "load": os.getloadavg()[0], "data_s": data_s, "data_mib": data_mib, "peak_mib": _vm("VmHWM"),
+    print(json.dumps({"score_s": score_s, "cpu_s": cpu_s, "gemm_s": gemm_s, "load": os.getloadavg()[0], "data_s": data_s, "data_mib": data_mib, "peak_mib": _vm("VmHWM"),
                       "metrics": result.metrics}))
 
 
@@ -112,7 +119,8 @@ def test_intra_scoring_15000_x_8448(tmp_path):
 
     ratio = slow_s / fast_s
     print(f"\nintra-session scoring, imlpr, {N} x {DIMS} (synthetic loop, {LAPS} laps), {cores} cores")
-    each = ", ".join(f"{r['score_s']:.1f} s (cpu {r['cpu_s']:.1f} s, load {r['load']:.1f})" for r in runs)
+    each = ", ".join(f"{r['score_s']:.1f} s (cpu {r['cpu_s']:.1f} s, load {r['load']:.1f}, "
+                     f"2048x2048x8448 product {r['gemm_s']:.2f} s)" for r in runs)
     print(f"  fast path: median {fast_s:.1f} s over {RUNS} runs: {each}"
           f"  [target <= 30 s: {'met' if fast_s <= 30 else 'NOT met'}]")
     print(f"  peak resident memory: {peak} MiB while scoring (the data alone: {runs[0]['data_mib']} MiB)"
