@@ -1,4 +1,5 @@
-"""Write-then-rename helpers: nothing lprbench writes is ever left half-written."""
+"""Write-then-rename helpers (nothing lprbench writes is ever left half-written), and the JSON reader that
+matches write_json."""
 
 from __future__ import annotations
 
@@ -41,6 +42,23 @@ def write_text(path, text: str) -> None:
 
 def write_json(path, obj) -> None:
     write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
+
+
+def read_json(path) -> dict:
+    """The JSON object in `path` (the reading side of write_json); a missing or unreadable file, or one that
+    holds no JSON object, is one DataError naming it."""
+    from lprbench.errors import DataError
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(path, "missing")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DataError(path, f"not readable JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise DataError(path, "must hold a JSON object")
+    return data
 
 
 def write_npy(path, array: np.ndarray) -> None:

@@ -13,12 +13,12 @@ mixed in one table: each group gets its own table.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from lprbench.atomic import read_json
 from lprbench.errors import DataError, UsageError, choices_message
 from lprbench.metrics import METRIC_KEYS
 
@@ -57,8 +57,8 @@ class Run:
 def load_run(path: str | os.PathLike) -> Run:
     path = Path(path)
     metrics_path = path / "metrics.json"
-    metrics = _read_json(metrics_path)
-    config = _read_json(path / "config.json") if (path / "config.json").is_file() else {}
+    metrics = read_json(metrics_path)
+    config = read_json(path / "config.json") if (path / "config.json").is_file() else {}
     for key in ("pairs", "average"):
         if key not in metrics:
             raise DataError(metrics_path, f"has no {key!r}: not an lprbench metrics file")
@@ -98,18 +98,6 @@ def _hidden(rel: Path) -> bool:
     """Staging folders of unfinished runs (.<name>.partial-<pid>) and `latest` links are skipped when
     searching: the real folders are found anyway."""
     return any(part.startswith(".") or part == "latest" for part in rel.parts)
-
-
-def _read_json(path: Path) -> dict:
-    if not path.is_file():
-        raise DataError(path, "missing")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise DataError(path, f"not readable JSON ({e})") from None
-    if not isinstance(data, dict):
-        raise DataError(path, "must hold a JSON object")
-    return data
 
 
 def _name(section) -> str | None:
@@ -350,7 +338,7 @@ def _training_config(run: Run) -> dict[str, Any]:
     recorded = Path(weights).parent / "train_config.json"
     if not recorded.is_file():
         return {}
-    task = _read_json(recorded).get("task", {})
+    task = read_json(recorded).get("task", {})
     return dict(task.get("training", {})) if isinstance(task, dict) else {}
 
 

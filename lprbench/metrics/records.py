@@ -13,14 +13,13 @@ Row q describes query q; database rows are referred to by their index in the dat
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from lprbench.atomic import atomic_path, write_json
+from lprbench.atomic import atomic_path, read_json, write_json
 from lprbench.errors import DataError
 
 FORMAT = "lprbench-pair"
@@ -119,11 +118,8 @@ class PairResult:
         meta_path, npz = directory / "pair.json", directory / "records.npz"
         if not meta_path.is_file():
             raise DataError(meta_path, "missing: not a pair folder, or its writing was interrupted")
-        try:
-            meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise DataError(meta_path, f"not readable JSON ({e})") from None
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        meta = read_json(meta_path)
+        if meta.get("format") != FORMAT:
             raise DataError(meta_path, f"not an lprbench pair file (format {FORMAT!r} expected)")
         if meta.get("version") != VERSION:
             raise DataError(meta_path, f"pair format version {meta.get('version')!r}; this lprbench reads {VERSION}")
