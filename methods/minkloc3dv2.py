@@ -40,8 +40,10 @@ Where this differs from the authors' code:
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import sys
+import warnings
 from typing import Any, Sequence
 
 import numpy as np
@@ -91,9 +93,17 @@ def _null_stream() -> int:
 
 def _spconv():
     """spconv.pytorch, imported on first use (it is optional) and patched once."""
-    import spconv.pytorch as spc
+    with warnings.catch_warnings():
+        # its build helper (ccimport) calls locale.getdefaultlocale, deprecated since Python 3.11
+        warnings.filterwarnings("ignore", category=DeprecationWarning, module="ccimport")
+        import spconv.pytorch as spc
 
     if not getattr(spc, "_lprbench_patched", False):
+        # spconv's tensor class asks torch.fx whether it is tracing, and torch 2.14 answers the first such call
+        # with a warning that is_fx_tracing also covers torch.export: about spconv's use of torch.fx, nothing
+        # for lprbench's user to act on, so that one message is dropped
+        logging.getLogger("torch.fx._symbolic_trace").addFilter(
+            lambda record: "is_fx_tracing will return true" not in record.getMessage())
         _patch_cpu_stream_lookup([m for name, m in list(sys.modules.items())
                                   if name.startswith("spconv.pytorch") and m is not None])
         spc._lprbench_patched = True
@@ -101,6 +111,7 @@ def _spconv():
 
 
 def spconv_cpu_only() -> bool:
+    _spconv()  # imported (and patched) once, through the one place that filters its import warnings
     from spconv.cppconstants import CPU_ONLY_BUILD  # the build flag of the installed wheel
 
     return bool(CPU_ONLY_BUILD)
@@ -294,7 +305,7 @@ class MinkLoc3Dv2(ViewMethod):
     paper = "J. Komorowski, Improving Point Cloud Based Place Recognition with Ranking-based Loss and Large " \
             "Batch Training (MinkLoc3Dv2), ICPR 2022"
     Config = MinkLoc3Dv2Config
-    requires = ("spconv", "spconv.pytorch")
+    requires = ("spconv",)  # find_spec of "spconv.pytorch" would import spconv itself
     published_loss = {"kind": "tsap"}  # the authors' Truncated Smooth-AP (tau 0.01, 4 positives): the default
 
     @classmethod

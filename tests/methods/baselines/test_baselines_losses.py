@@ -48,7 +48,7 @@ def test_triplet_gradient_is_finite_at_coincident_embeddings():
     emb = torch.zeros(4, 3, requires_grad=True)
     loss, _ = triplet_loss(emb, POS, NEG, margin=0.3, squared=False, positive="partner", negatives_used="hardest")
     loss.backward()
-    assert torch.isfinite(emb.grad).all() and float(loss) == pytest.approx(0.3)
+    assert torch.isfinite(emb.grad).all() and float(loss.detach()) == pytest.approx(0.3)
 
 
 def test_multi_similarity_by_hand():

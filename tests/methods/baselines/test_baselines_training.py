@@ -9,7 +9,7 @@ with the authors' +-5 degree rotations only, so its queries keep their heading.
 
 Measured on this machine (R@1 untrained -> trained; all deterministic: CPU, one thread, fixed seeds):
   bevplace++ 0.37 -> 0.73, overlaptransformer 0.62 -> 0.81, salad 0.46 -> 0.60, boq 0.44 -> 0.73 (yaw-turned
-  queries), minkloc3dv2 0.69 -> 0.79 (queries as recorded). Without the yaw turn the untrained range-image heads
+  queries), minkloc3dv2 0.55 -> 0.77 (queries as recorded, 0.25 m voxels). Without the yaw turn the untrained range-image heads
   already reach 0.72-0.77, and 12 short epochs of masked, rolled images do not raise SALAD's (0.77 -> 0.71).
 """
 
@@ -53,7 +53,10 @@ def _tiny(name: str):
                                  batch_size=32))
     from lprbench.methods.minkloc3dv2 import MinkLoc3Dv2, MinkLoc3Dv2Config
 
-    return MinkLoc3Dv2(MinkLoc3Dv2Config(planes=(32, 64, 32, 32), feature_size=64, points=4096, batch_size=32))
+    # 0.25 m voxels: at the default 0.5 m the untrained tiny network already scores 0.69, and 12 epochs raise it
+    # to 0.76 only (measured), too close to the noise of 100 queries
+    return MinkLoc3Dv2(MinkLoc3Dv2Config(planes=(32, 64, 32, 32), feature_size=64, points=4096,
+                                         quantization_step=0.25, batch_size=32))
 
 
 METHODS = ["bevplace++", "overlaptransformer", "salad", "boq",
