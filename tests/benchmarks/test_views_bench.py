@@ -22,8 +22,8 @@ import pytest
 
 from lprbench.data.types import Scan
 from lprbench.views.bev import BEVConfig, bev_image
-import lprbench.views.normal_ratio as normal_ratio_module
-from lprbench.views.normal_ratio import FlannNeighbours, certify, normal_ratio
+from lprbench.views.neighbourhoods import neighbourhoods
+from lprbench.views.normal_ratio import normal_ratio
 from lprbench.views.range_image import pixel_coordinates, preset, range_image
 
 pytestmark = pytest.mark.benchmark
@@ -93,7 +93,7 @@ def test_range_image_exact_vs_released_structure(scan):
     config = preset("helipr-ouster")
     ours_ms, ours_cpu = _medians(lambda: range_image(scan, config))
     ours_normal_ms = _median_ms(lambda: normal_ratio(scan.xyz))
-    knn = _before_and_after(scan, config)
+    knn = _knn_side_by_side(scan.xyz.astype(np.float64))
 
     points = scan.xyz
     t = time.perf_counter()
@@ -122,43 +122,33 @@ def test_range_image_exact_vs_released_structure(scan):
           f"\n  ratio:                     {released_ms / ours_cpu:7.1f}x whole image by CPU time (the released "
           f"loops are single-threaded: wall = CPU), {released_ms / ours_ms:.1f}x by wall time, "
           f"{released_normal_ms / ours_normal_ms:.1f}x normal ratio alone"
-          f"\n  k-NN by FLANN + certificate vs cKDTree (before), whole image, CPU, interleaved: {knn['after']:.1f} "
-          f"vs {knn['before']:.1f} ms ({knn['before'] / knn['after']:.2f}x); {knn['uncertain']} of {n:,} points "
-          f"not certified at first (asked again)"
+          f"\n  k-NN, CPU, interleaved: lprbench's leaf-shared search with the moments {knn['lprbench']:.1f} ms; "
+          f"the query alone of FLANN's exact tree (OpenCV, float32) {knn['flann']:.1f} ms "
+          f"({knn['flann'] / knn['lprbench']:.2f}x), of scipy's cKDTree {knn['ckdtree']:.1f} ms "
+          f"({knn['ckdtree'] / knn['lprbench']:.2f}x)"
           f"\n  per-point normal ratio vs released loop on the subsample: max |dev| {deviation.max():.2e} "
           f"(0-255 scale), within 0.01: {(deviation <= 0.01).mean():.4f}")
     assert (deviation <= 0.01).mean() >= 0.999
 
 
-class CKDTreeNeighbours:
-    """The k-NN before FLANN: scipy's cKDTree, exact in float64 (its answers need no certificate)."""
+def _knn_side_by_side(points: np.ndarray, k: int = 15) -> dict:
+    """Median CPU ms, interleaved in this process, of lprbench's k-NN (with the neighbourhood moments it
+    returns) and of the k + 1 nearest by the fastest library trees measured (their trees built beforehand:
+    only the query is timed, which favours them)."""
+    from scipy.spatial import cKDTree
 
-    def __init__(self, points: np.ndarray):
-        from scipy.spatial import cKDTree
-
-        self.points, self.tree = points, cKDTree(points, leafsize=32, balanced_tree=False)
-
-    def nearest(self, take: int, rows=None):
-        queries = self.points if rows is None else self.points[rows]
-        return self.tree.query(queries, k=take)[1], np.full(len(queries), np.inf)
-
-
-def _before_and_after(scan: Scan, config, k: int = 15) -> dict:
-    """Median CPU ms of the whole range image with the k-NN of today (FLANN + certificate) and of before
-    (cKDTree), interleaved in this process, and how many points today's certificate sends to a second query."""
-    times = {"after": [], "before": []}
+    flann = cv2.flann_Index(points.astype(np.float32), {"algorithm": 4, "leaf_max_size": 32})  # single k-d tree
+    tree = cKDTree(points, leafsize=32, balanced_tree=False)
+    runs = {"lprbench": lambda: neighbourhoods(points, k),
+            "flann": lambda: flann.knnSearch(points.astype(np.float32), k + 1, params={"eps": 0.0}),
+            "ckdtree": lambda: tree.query(points, k=k + 1)}
+    times = {name: [] for name in runs}
     for _ in range(5):
-        for name in times:
-            with pytest.MonkeyPatch.context() as patch:
-                if name == "before":
-                    patch.setattr(normal_ratio_module, "FlannNeighbours", CKDTreeNeighbours)
-                c = time.process_time()
-                range_image(scan, config)
-                times[name].append(1000 * (time.process_time() - c))
-    points = scan.xyz.astype(np.float64)
-    found, beyond = FlannNeighbours(points).nearest(k + 2)
-    uncertain = certify(((points[found] - points[:, None]) ** 2).sum(axis=2), beyond, k)[1]
-    return {"uncertain": int(uncertain.sum()), **{name: statistics.median(t) for name, t in times.items()}}
+        for name, run in runs.items():
+            c = time.process_time()
+            run()
+            times[name].append(1000 * (time.process_time() - c))
+    return {name: statistics.median(t) for name, t in times.items()}
 
 
 def test_range_image_approx(scan):

@@ -105,10 +105,9 @@ def test_threads_do_not_change_results():
 
 @pytest.mark.parametrize("offset", [1e5, 1e7])
 def test_float64_input_far_from_the_origin(offset):
-    # FLANN ranks by the float32-rounded coordinates. 1e5 m out, rounding moves points by ~4 mm, more than the
-    # gaps between neighbours of the shapes: most points fail the first certificate and pass the second, with
-    # 4x the candidates (without the rounding term 16 values here are off by up to 2.4). 1e7 m out, float32
-    # merges whole shapes into a few points: every point fails both and goes to cKDTree in float64.
+    # The k-NN and the moments work on float64 coordinate differences. In float32, 1e5 m out, rounding would
+    # move points by ~4 mm, more than the gaps between neighbours of the shapes, and 1e7 m out it would merge
+    # whole shapes into a few points.
     xyz = shapes().astype(np.float64) + [offset, -offset, 0.0]
     want = np.array([normal_ratio_of(xyz, i) for i in range(len(xyz))])
     assert np.abs(normal_ratio(xyz) - want).max() < 1e-3
