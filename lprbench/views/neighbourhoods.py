@@ -68,6 +68,7 @@ def _tree(points, leaf_size):
     box (lo, hi), children (left, right; -1 for a leaf), parent, and the range [start, end) of its points."""
     n = points.shape[0]
     order = np.arange(n)
+    X, Y, Z = points[:, 0].copy(), points[:, 1].copy(), points[:, 2].copy()  # swapped along with order
     cap = 2 * n  # a binary tree with at most n leaves
     lo, hi = np.empty((cap, 3)), np.empty((cap, 3))
     left, right, parent = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
@@ -80,11 +81,10 @@ def _tree(points, leaf_size):
         node = stack[top]
         s, e = start[node], end[node]
         left[node] = right[node] = -1
-        for d in range(3):
+        for d, C in enumerate((X, Y, Z)):
             low, high = np.inf, -np.inf
             for i in range(s, e):
-                v = points[order[i], d]
-                low, high = min(low, v), max(high, v)
+                low, high = min(low, C[i]), max(high, C[i])
             lo[node, d], hi[node, d] = low, high
         if e - s <= leaf_size:
             continue
@@ -92,13 +92,17 @@ def _tree(points, leaf_size):
         for d in range(1, 3):
             if hi[node, d] - lo[node, d] > hi[node, dim] - lo[node, dim]:
                 dim = d
+        C = X if dim == 0 else Y if dim == 1 else Z
         cut = 0.5 * (lo[node, dim] + hi[node, dim])
         i, j = s, e - 1
         while i <= j:  # points below the cut first
-            if points[order[i], dim] < cut:
+            if C[i] < cut:
                 i += 1
             else:
                 order[i], order[j] = order[j], order[i]
+                X[i], X[j] = X[j], X[i]
+                Y[i], Y[j] = Y[j], Y[i]
+                Z[i], Z[j] = Z[j], Z[i]
                 j -= 1
         if i == s or i == e:  # all coordinates equal (duplicates), or the cut rounds onto the lowest: a leaf
             continue
@@ -108,9 +112,6 @@ def _tree(points, leaf_size):
         left[node], right[node] = a, b
         stack[top], stack[top + 1] = a, b
         top, count = top + 2, count + 2
-    X, Y, Z = np.empty(n), np.empty(n), np.empty(n)
-    for i in range(n):
-        X[i], Y[i], Z[i] = points[order[i], 0], points[order[i], 1], points[order[i], 2]
     return (X, Y, Z, left[:count].copy(), right[:count].copy(), parent[:count].copy(), start[:count].copy(),
             end[:count].copy(), lo[:count].copy(), hi[:count].copy(), order)
 
