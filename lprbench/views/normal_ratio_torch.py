@@ -20,7 +20,7 @@ device, in float64, in tensor operations only (no per-point Python loop, no host
   2. the singular values of each centred k x 3 neighbour matrix (torch.linalg.svdvals, batched), from the
      neighbours' offsets to the query (small numbers: no cancellation against coordinates of hundreds of
      metres): the ratio largest / (smallest + 1e-5), 0.7 where the farthest neighbour is beyond max_distance.
-  3. the released log scale, in float32 (the NumPy path's `log_scale`).
+  3. the released log scale, in float32 (the NumPy path's `log_scale`, `log_scale_torch`).
 Cost: N x CANDIDATE_CHUNKS x CHUNK point distances (4.6e7 for a 120k-point scan, against 1.4e10 by brute
 force), N x PRESELECT point-to-box distances (1.5e7), (N / CHUNK)^2 box-to-box ones (5.6e7: the one quadratic
 term, cheap for a scan; 3.9e9 for a million-point submap), and for the F fallback queries F x (N / CHUNK +
@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from lprbench.views.normal_ratio import FAR_RATIO, SV_EPS, log_scale
+from lprbench.views.normal_ratio import FAR_RATIO, LOG_HIGH, LOG_LOW, SV_EPS
 
 CHUNK = 16  # points per Morton chunk
 CANDIDATE_CHUNKS = 24  # chunks each query scans, its own included
@@ -58,8 +58,15 @@ def normal_ratio_torch(xyz, k: int = 15, max_distance: float = 15.0, *, device: 
                        block_elements: int | None = None) -> np.ndarray:
     """Per-point normal ratio on the 0-255 scale, (N,) float32 NumPy. xyz: (N, 3) NumPy or tensor, in metres;
     computed on `device` (default: the tensor's, or the CPU)."""
-    return log_scale(singular_value_ratio_torch(xyz, k, max_distance, device=device,
-                                                block_elements=block_elements).cpu().numpy())
+    return log_scale_torch(singular_value_ratio_torch(xyz, k, max_distance, device=device,
+                                                      block_elements=block_elements)).cpu().numpy()
+
+
+def log_scale_torch(ratio):
+    """The NumPy path's `log_scale` in torch, in float32 on the ratios' device (torch's float32 log1p may round
+    differently from NumPy's by an ulp)."""
+    scaled = 255.0 * (ratio.float().log1p() - LOG_LOW) / (LOG_HIGH - LOG_LOW)
+    return scaled.clamp_(0.0, 255.0)
 
 
 def singular_value_ratio_torch(xyz, k: int = 15, max_distance: float = 15.0, *, device: str | None = None,

@@ -128,6 +128,13 @@ def range_image(scan: Scan, config: RangeImageConfig, *, point_normals: np.ndarr
     point_normals: the exact per-point normal ratio of the scan's finite points (`point_normal_ratio`), when
     already known — it is invariant to rigid motions, so the yaw sweep (lprbench.views.yaw) computes it once
     per scan and passes it for every rotation. Ignored by the approximate method, which depends on the raster."""
+    return range_image_and_pixels(scan, config, point_normals=point_normals)[0]
+
+
+def range_image_and_pixels(scan: Scan, config: RangeImageConfig, *, point_normals: np.ndarray | None = None
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """`range_image`, and the raster pixel (row * width + column, before the resize) of each of the scan's
+    finite points, (N,) int64: where lprbench.views.deferred_normals pools a channel computed elsewhere."""
     scan = finite_points(scan)
     xyz = np.asarray(scan.xyz, dtype=np.float32)
     rows, cols = pixel_coordinates(xyz, _ring_of(scan, config), config)
@@ -149,17 +156,17 @@ def range_image(scan: Scan, config: RangeImageConfig, *, point_normals: np.ndarr
     image = np.stack(layers, axis=-1)
     if config.raster_rows != config.rows:
         image = resize_rows(image, config.rows, config.resize)
-    return image
+    return image, pixel
 
 
-def pad_wrap(image: np.ndarray, columns: int = WRAP_COLUMNS) -> np.ndarray:
+def pad_wrap(image, columns: int = WRAP_COLUMNS):
     """Cylindrical padding: the last `columns` columns in front, the first `columns` after (axis 1).
-    (126, 1022, C) -> (126, 1078, C) for the default 28."""
-    if not 0 <= columns <= image.shape[1]:
-        raise ValueError(f"cannot wrap {columns} columns of an image {image.shape[1]} columns wide")
-    if columns == 0:
-        return image.copy()
-    return np.concatenate([image[:, -columns:], image, image[:, :columns]], axis=1)
+    (126, 1022, C) -> (126, 1078, C) for the default 28. A numpy array or a torch tensor (the normal channel
+    finished on a device, lprbench.views.deferred_normals), a new one of the same kind."""
+    width = image.shape[1]
+    if not 0 <= columns <= width:
+        raise ValueError(f"cannot wrap {columns} columns of an image {width} columns wide")
+    return image[:, np.r_[width - columns:width, 0:width, 0:columns]]
 
 
 def pixel_coordinates(xyz: np.ndarray, ring: np.ndarray | None, config: RangeImageConfig

@@ -29,3 +29,10 @@ def resize_rows(image: np.ndarray, rows: int, method: str) -> np.ndarray:
     if image.ndim == 3 and out.ndim == 2:  # OpenCV drops a single channel axis
         out = out[:, :, None]
     return out
+
+
+def resize_matrix(rows_in: int, rows: int, method: str) -> np.ndarray:
+    """The resize of `resize_rows` as the linear map it is on each column: (rows, rows_in) float32 with
+    resize_matrix(...) @ image == resize_rows(image, rows, method) up to float32 rounding (the columns of the
+    identity, resized). For resizing on a torch device (lprbench.views.deferred_normals)."""
+    return resize_rows(np.eye(rows_in, dtype=np.float32), rows, method)
