@@ -45,11 +45,15 @@ bench: $(STAMP)
 	$(PY) -m pytest -q -s -m benchmark tests/benchmarks
 
 # End-to-end ImLPR ViT-S extraction on a CUDA machine: scans/s at batch 1 and 32, fp32 and bf16, stage times,
-# GPU name. Scans: synthetic OS2-128 unless BENCH_DATASET names real ones (e.g. a HeLiPR Ouster sequence).
+# GPU name; once with the normal-ratio channel projected by the CPU workers (normals=cpu, the default), once
+# computed on the GPU (normals=device). Scans: synthetic OS2-128 unless BENCH_DATASET names real ones (e.g. a
+# HeLiPR Ouster sequence).
 BENCH_DATASET ?= synth:town?sessions=1&sensor=os2-128&seed=0&duration=120
 bench-gpu: $(STAMP)
-	$(VENV)/bin/lprbench bench --method imlpr --set device=cuda --end-to-end --batch-sizes 1,32 \
-	  --precisions fp32,bf16 --scans 256 --dataset '$(BENCH_DATASET)'
+	for normals in cpu device; do \
+	  $(VENV)/bin/lprbench bench --method imlpr --set device=cuda --set normals=$$normals --end-to-end \
+	    --batch-sizes 1,32 --precisions fp32,bf16 --scans 256 --dataset '$(BENCH_DATASET)' || exit 1; \
+	done
 
 clean-venv:
 	rm -rf $(VENV)

@@ -184,8 +184,8 @@ class LearnedMethod(Method):
 
     def to_device(self, batch: Any) -> Any:
         """The batch on the method's device; on CUDA a tensor goes through pinned memory with a non-blocking
-        copy, so that the copy overlaps the work queued before it."""
-        if self.device.type == "cuda" and isinstance(batch, torch.Tensor):
+        copy, so that the copy overlaps the work queued before it (one already there stays as it is)."""
+        if self.device.type == "cuda" and isinstance(batch, torch.Tensor) and batch.device.type == "cpu":
             return batch.pin_memory().to(self.device, non_blocking=True)
         return batch.to(self.device)
 

@@ -21,7 +21,9 @@ examples:
   lprbench bench --method scancontext --scans 16
   lprbench bench --method bevplace++ --dataset 'helipr:/data/HeLiPR/Roundabout01:ouster' --json
   lprbench bench --method imlpr --set device=cuda --end-to-end --workers 15 --batch-sizes 1,32 \
-      --precisions fp32,bf16 --scans 256        # what `make bench-gpu` runs
+      --precisions fp32,bf16 --scans 256        # what `make bench-gpu` runs, and again with:
+  lprbench bench --method imlpr --set device=cuda --set normals=device --end-to-end --batch-sizes 1,32 \
+      --precisions fp32,bf16 --scans 256        # the normal-ratio channel computed on the GPU
 
 Scans come from --dataset (default {DEFAULT_DATASET!r}) and are loaded before timing. Figures are medians of
 --repeat calls after one warm-up; the CPU time (both cores counted) is printed beside the wall time because
@@ -32,7 +34,8 @@ this kind of machine is often shared. Methods that need weights are timed with a
 the network on batches in this process, one figure per batch size and --precisions entry (fp32, bf16, fp16:
 CUDA only), as scans/s from the first prepared scan on (worker start-up printed apart), with the time of each
 stage (load and projection are worker-seconds, summed over the workers) and the device's name. Asking for
-device=cuda on a machine without CUDA is refused with a message.
+device=cuda on a machine without CUDA is refused with a message. With imlpr's normals=device the workers
+project everything but the normal-ratio channel, and the network stage includes computing it on the device.
 """
 
 
@@ -115,12 +118,13 @@ def _end_to_end(args, overrides: dict[str, str], batch_sizes: list[int]) -> int:
             figures.append({"precision": precision, **bench_end_to_end(method, dataset, args.scans, workers)})
     device = str(getattr(method, "device", "cpu"))
     result = {"method": args.method, "device": device, "device_name": device_name(device),
-              "threads": _threads(), "dataset": args.dataset, "figures": figures}
+              "threads": _threads(), "dataset": args.dataset, "settings": overrides, "figures": figures}
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
+    settings = ", ".join(f"{k}={v}" for k, v in overrides.items())
     print(f"{args.method} end to end on {result['device_name']} ({device}), {workers} loader workers, "
-          f"{result['threads']} torch threads; scans from {args.dataset}")
+          f"{result['threads']} torch threads; scans from {args.dataset}; settings: {settings}")
     rows = []
     for f in figures:
         st = f["stages"]

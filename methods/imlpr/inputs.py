@@ -71,9 +71,16 @@ def fill_channels(image: np.ndarray, fill: str) -> np.ndarray:
     if not 1 <= n < NETWORK_CHANNELS:
         raise ValueError(f"expected 1 to {NETWORK_CHANNELS} channels, got an image of shape {image.shape}")
     if fill == "repeat":
-        return np.ascontiguousarray(image[:, :, [i % n for i in range(NETWORK_CHANNELS)]])
+        return np.ascontiguousarray(image[:, :, slot_sources(n, fill)])
     zeros = np.zeros(image.shape[:2] + (NETWORK_CHANNELS - n,), np.float32)
     return np.concatenate([image, zeros], axis=-1)
+
+
+def slot_sources(n: int, fill: str) -> list[int | None]:
+    """Which of n chosen channels fills each of the network's three slots under `fill` (None: zeros)."""
+    if fill == "repeat":
+        return [i % n for i in range(NETWORK_CHANNELS)]
+    return [i if i < n else None for i in range(NETWORK_CHANNELS)]
 
 
 def pad_bev(image: np.ndarray) -> np.ndarray:
@@ -91,4 +98,4 @@ def rotate_bev(image: np.ndarray, angle_deg: float) -> np.ndarray:
 
 
 __all__ = ["ALL_CHANNELS", "BEV_PAD", "CHANNEL_FILLS", "INPUT_VIEWS", "check_input", "fill_channels", "pad_bev", "parse_channels",
-           "rotate_bev"]
+           "rotate_bev", "slot_sources"]

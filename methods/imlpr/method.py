@@ -14,6 +14,16 @@ Input settings for the paper's ablations (inputs.py has the choices and why):
     its one channel filled to three by `channel_fill`; trained without Patch-InfoNCE.
 They are part of the model's record (checkpoint and descriptor-cache fingerprint).
 
+Where the exact normal-ratio channel is computed (`normals`, part of the descriptor-cache fingerprint, so the
+descriptors of one path are never served for the other; they agree up to k-NN ties):
+  - `cpu` (default): in the projection (lprbench.views.normal_ratio), in the loader workers;
+  - `device`: on the network's device in `finish` (lprbench.views.deferred_normals: the workers send the image
+    without that channel, the scan's points and their pixels; lprbench.views.normal_ratio_torch computes it,
+    once per scan for all the yaw sweep's angles). Meant for a GPU, where the workers' CPU would otherwise
+    bound the rate; allowed on the CPU too (same numbers, ~20x the CPU path's time: for tests). It needs a
+    range image with the normal channel (input=riv). Training and the re-ranker's local features (`local_features`)
+    keep computing the channel on the CPU.
+
 Weights (`--set weights=...`):
   - a path: a whole-network checkpoint (the released ImLPR_default.pth or one lprbench trained);
   - unset: the default location, $LPRBENCH_WEIGHTS_DIR/ImLPR_default.pth (LPRBENCH_WEIGHTS_DIR defaults to
@@ -45,6 +55,7 @@ RELEASED_WEIGHTS_FILE = "ImLPR_default.pth"
 RANDOM_WEIGHTS = "random"
 WRAP_COLUMNS = 28  # 1022 + 2 * 28 = 1078 = 77 patches of 14 px
 PRECISIONS = ("fp32", "bf16", "fp16")
+NORMALS = ("cpu", "device")  # where the exact normal-ratio channel is computed (module docstring)
 _DTYPES = {"bf16": torch.bfloat16, "fp16": torch.float16}
 # Settings that change the network's structure: a checkpoint's stored config must agree with them.
 _ARCHITECTURE = ("backbone", "adapter_every", "adapter_layout", "num_clusters", "cluster_dim", "token_dim",
@@ -62,11 +73,17 @@ class ImLPRMethodConfig(ImLPRConfig, LearnedConfig):
     pretrained: str | None = None  # backbone weights of an untrained network (weights=random)
     precision: str = "fp32"  # fp32 | bf16 | fp16 (autocast, CUDA only)
     preset: str = "auto"  # range-image preset; auto: from the scan's format (+ accumulated)
+    normals: str = "cpu"  # cpu | device: where the exact normal-ratio channel is computed (module docstring)
 
     def __post_init__(self):
         super().__post_init__()
         if self.precision not in PRECISIONS:
             raise UsageError(choices_message("precision", self.precision, PRECISIONS))
+        if self.normals not in NORMALS:
+            raise UsageError(choices_message("normals (where the normal ratio is computed)", self.normals, NORMALS))
+        if self.normals == "device" and (self.input != "riv" or "normal" not in self.channel_names):
+            raise UsageError(f"normals=device computes the range image's normal-ratio channel on the network's "
+                             f"device, and this model has none (input={self.input}, channels={self.channels})")
 
     def network_config(self) -> ImLPRConfig:
         return ImLPRConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(ImLPRConfig)})
@@ -205,30 +222,63 @@ class ImLPR(LearnedMethod):
         return network_inputs.pad_bev(image) if self.config.input == "bev" else pad_wrap(image, WRAP_COLUMNS)
 
     def project(self, scans: Sequence[Scan]) -> np.ndarray:
-        """Padded network images (B, H, W, 3) float32 in [0, 255]: range images (126 x 1078, channels as
-        configured) or BEV images (210 x 210)."""
-        return np.stack([self.prepare(scan) for scan in scans])
+        """Padded network images (B, H, W, 3) float32 in [0, 255], all on the CPU whatever `normals`: range
+        images (126 x 1078, channels as configured) or BEV images (210 x 210)."""
+        return np.stack([self.padded(self.view(scan)) for scan in scans])
 
-    def prepare(self, scan: Scan) -> np.ndarray:
-        """One scan's padded network image (float32, [0, 255])."""
-        return self.pad(self.view(scan)).astype(np.float32, copy=False)
+    def padded(self, image: np.ndarray) -> np.ndarray:
+        """A view filled to three channels, padded, float32: what the network takes."""
+        return self.pad(network_inputs.fill_channels(image, self.config.channel_fill)).astype(np.float32, copy=False)
 
-    def prepare_yawed(self, scan: Scan, angles_deg: Sequence[float]) -> list[np.ndarray]:
+    def prepare(self, scan: Scan) -> np.ndarray | PendingImage:
+        """One scan's padded network image (float32, [0, 255]); with normals=device a PendingImage, whose
+        normal channel `finish` computes on the device."""
+        if self.config.normals == "device":
+            from lprbench.views.deferred_normals import defer_normals
+
+            return self._pending(*defer_normals(scan, self.view_config(self.preset_name(scan))))
+        return self.padded(self.view(scan))
+
+    def prepare_yawed(self, scan: Scan, angles_deg: Sequence[float]) -> list[np.ndarray | PendingImage]:
         """The padded image of the scan turned by each angle. Range images compute the exact normal ratio once
-        (lprbench.views.yaw.yawed_range_images); BEV images are projected again per angle (not re-binned)."""
+        (lprbench.views.yaw.yawed_range_images; with normals=device, once on the device for all the angles:
+        lprbench.views.deferred_normals); BEV images are projected again per angle (not re-binned)."""
         if self.config.input == "bev":
             return super().prepare_yawed(scan, angles_deg)
+        config = self.view_config(self.preset_name(scan))
+        if self.config.normals == "device":
+            from lprbench.views.deferred_normals import defer_normals_yawed
+
+            return [self._pending(image, layer) for image, layer in defer_normals_yawed(scan, config, angles_deg)]
         from lprbench.views.yaw import yawed_range_images
 
-        images = yawed_range_images(scan, self.view_config(self.preset_name(scan)), angles_deg)
-        return [self.pad(network_inputs.fill_channels(image, self.config.channel_fill)).astype(np.float32, copy=False)
-                for image in images]
+        return [self.padded(image) for image in yawed_range_images(scan, config, angles_deg)]
 
-    def finish(self, prepared: Sequence[np.ndarray]) -> np.ndarray:
-        return self.describe_images(np.stack(prepared))
+    def _pending(self, image: np.ndarray, layer) -> PendingImage:
+        sources = network_inputs.slot_sources(len(self.config.channel_names), self.config.channel_fill)
+        normal = self.config.channel_names.index("normal")
+        return PendingImage(self.padded(image), tuple(i for i, c in enumerate(sources) if c == normal), layer)
+
+    def finish(self, prepared: Sequence[np.ndarray | PendingImage]) -> np.ndarray:
+        return self.embed(self.network_input(prepared))
 
     def inputs(self, scans: Sequence[Scan]) -> torch.Tensor:
-        return images_to_tensor(self.project(scans))
+        return self.network_input([self.prepare(scan) for scan in scans])
+
+    def network_input(self, prepared: Sequence[np.ndarray | PendingImage]) -> torch.Tensor:
+        """The network's input (B, 3, H, W) in [0, 1] of prepare() results: on the CPU for images; for
+        PendingImages on the method's device, their normal channel computed there, wrap-padded and divided by
+        255 as images_to_tensor divides the others."""
+        pending = [(b, p) for b, p in enumerate(prepared) if isinstance(p, PendingImage)]
+        batch = images_to_tensor(np.stack([p.image if isinstance(p, PendingImage) else p for p in prepared]))
+        if not pending:
+            return batch
+        from lprbench.views.range_image import pad_wrap
+
+        batch = self.to_device(batch)
+        for b, p in pending:
+            batch[b, list(p.slots)] = pad_wrap(p.layer.on(self.device), WRAP_COLUMNS) / 255.0
+        return batch
 
     # -- inference -----------------------------------------------------------------------------------------
 
@@ -284,6 +334,16 @@ class ImLPR(LearnedMethod):
         if self.config.precision == "fp32":
             return torch.autocast(self.device.type, enabled=False)
         return torch.autocast("cuda", dtype=_DTYPES[self.config.precision])
+
+
+@dataclasses.dataclass
+class PendingImage:
+    """A padded network image (H, W, 3) float32 whose normal-ratio slots (those the channel fills) are still
+    zero, and what computes that channel on a device (lprbench.views.deferred_normals.NormalLayer)."""
+
+    image: np.ndarray
+    slots: tuple[int, ...]
+    layer: Any
 
 
 def images_to_tensor(images: np.ndarray) -> torch.Tensor:

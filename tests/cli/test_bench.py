@@ -77,3 +77,15 @@ def test_end_to_end_bench_refuses_cuda_without_one(capsys):
     rc = main(["bench", "--method", "imlpr", "--set", "device=cuda", "--end-to-end", "--scans", "2"])
     err = capsys.readouterr().err
     assert rc == 2 and "no CUDA device" in err and "Traceback" not in err
+
+
+def test_end_to_end_bench_takes_the_device_normals_setting(capsys):
+    """`make bench-gpu`'s second run (imlpr with normals=device), on the CPU: the setting reaches the method
+    and is printed with the figures."""
+    tiny = ["--set", "backbone=tiny", "--set", "num_clusters=8", "--set", "cluster_dim=16", "--set", "token_dim=32"]
+    rc = main(["bench", "--method", "imlpr", "--set", "device=cpu", "--set", "normals=device", *tiny,
+               "--end-to-end", "--scans", "2", "--batch-sizes", "2", "--workers", "0",
+               "--dataset", "synth:town?sessions=1&sensor=vlp-16&seed=0&duration=30&accumulate=off", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["settings"]["normals"] == "device" and out["figures"][0]["scans_per_s"] > 0
+    assert out["figures"][0]["stages"]["network"]["count"] == 2
