@@ -6,8 +6,11 @@
 `prepared(...)` yields the jobs' results in job order whatever the number of workers, so the batches the main
 process forms — and hence the descriptors — are the same as with workers=0, which runs everything in the main
 process (tested). Workers receive `method.for_workers()` (learned methods without their network) and the dataset,
-pickled; they start with the spawn method (safe beside CUDA and threads). An expected problem in a worker (a
-lprbench error: bad scan file, ...) is raised again in the main process with its type and message.
+pickled; they start with the spawn method (safe beside CUDA and threads). Prepared arrays cross to the main
+process in shared memory: a list of arrays of one shape as one tensor (`_Shared`), prepared objects that name
+their arrays (`loader_arrays`) with those arrays in one byte tensor (`_Packed`); anything else is pickled. An
+expected problem in a worker (a lprbench error: bad scan file, ...) is raised again in the main process with its
+type and message.
 
 Stage times (`Stages`): load and projection are summed in the workers (worker-seconds: with several workers
 they overlap the network and each other), network, search and scoring in the main process; `wait` is the time
@@ -133,6 +136,8 @@ def prepared(method, dataset, jobs: Sequence[Job], *, workers: int | None = 0, s
         items, extra, load_s, project_s = result
         if isinstance(items, _Shared):
             items = items.arrays()
+        elif isinstance(items, _Packed):
+            items = items.unpacked()
         stages.add("load", load_s)
         stages.add("project", project_s)
         yield job, items, extra
@@ -230,16 +235,19 @@ class _Shared:
         return list(self.tensor.numpy())
 
 
-def _shared(items: list) -> list | _Shared:
-    """In a loader worker, `items` as _Shared where they are numpy arrays of one shape and a dtype torch has;
-    unchanged otherwise (other items, or in the main process, where nothing crosses a pipe)."""
+def _shared(items: list) -> list | _Shared | _Packed:
+    """In a loader worker, `items` as _Shared where they are numpy arrays of one shape and a dtype torch has, as
+    _Packed where they are objects naming their arrays (`_packed`); unchanged otherwise (other items, or in the
+    main process, where nothing crosses a pipe)."""
     import numpy as np
     import torch
     from torch.utils.data import get_worker_info
 
     worker = get_worker_info()
-    if worker is None or not items or not all(isinstance(x, np.ndarray) for x in items):
+    if worker is None or not items:
         return items
+    if not all(isinstance(x, np.ndarray) for x in items):
+        return _packed(items, worker.num_workers)
     # every worker may have PREFETCH jobs in flight, and one more in the making
     in_flight = (PREFETCH + 1) * worker.num_workers * sum(x.nbytes for x in items)
     if len({(x.shape, x.dtype) for x in items}) != 1 or not _room_in_shared_memory(in_flight):
@@ -248,6 +256,82 @@ def _shared(items: list) -> list | _Shared:
         return _Shared(torch.from_numpy(np.stack(items)))
     except (TypeError, ValueError):  # a dtype torch has not (unicode, objects; byte order not native)
         return items
+
+
+@dataclass
+class _Packed:
+    """Prepared objects that name their arrays (a class attribute `loader_arrays`: the attributes holding numpy
+    arrays or further such objects; e.g. ImLPR's images with the normal channel left to the device), with
+    those arrays moved into one byte tensor, which crosses to the main process through shared memory as
+    _Shared's does. An object reached twice (the yaw sweep's angles share one scan's points) stays one object,
+    its arrays sent once."""
+
+    items: list
+    buffer: Any  # (bytes,) uint8 tensor
+    layout: list  # per array: (offset, dtype, shape)
+
+    def unpacked(self) -> list:
+        import numpy as np
+
+        data = self.buffer.numpy()
+        arrays = [data[o:o + np.dtype(d).itemsize * int(np.prod(sh))].view(d).reshape(sh) for o, d, sh in self.layout]
+        return _swap_arrays(self.items, lambda slot: arrays[slot.index], {})
+
+
+@dataclass(frozen=True)
+class _Slot:
+    index: int
+
+
+def _packed(items: list, workers: int) -> list | _Packed:
+    """In a loader worker, `items` as _Packed where every one names its arrays and there is room; unchanged
+    otherwise."""
+    import numpy as np
+    import torch
+
+    if not all(hasattr(type(x), "loader_arrays") for x in items):
+        return items
+    arrays: list = []
+
+    def slot(array):
+        arrays.append(np.ascontiguousarray(array))
+        return _Slot(len(arrays) - 1)
+
+    swapped = _swap_arrays(items, slot, {})
+    if any(a.dtype.hasobject or not a.dtype.isnative for a in arrays):
+        return items
+    offsets = np.cumsum([0] + [-(-a.nbytes // 16) * 16 for a in arrays])  # 16-byte aligned
+    if not _room_in_shared_memory((PREFETCH + 1) * workers * int(offsets[-1])):
+        return items
+    buffer = np.zeros(int(offsets[-1]), np.uint8)
+    for a, o in zip(arrays, offsets):
+        buffer[o:o + a.nbytes] = a.reshape(-1).view(np.uint8)
+    return _Packed(swapped, torch.from_numpy(buffer), [(int(o), a.dtype.str, a.shape) for a, o in zip(arrays, offsets)])
+
+
+def _swap_arrays(obj, swap, memo: dict):
+    """obj with the arrays (or _Slots) its `loader_arrays` attributes hold, recursively, replaced by
+    swap(array): a shallow copy of every object on the way, each made once (memo), so what was shared stays
+    shared. Lists are swapped item by item; anything else is returned as it is."""
+    import copy
+
+    import numpy as np
+
+    if isinstance(obj, list):
+        return [_swap_arrays(x, swap, memo) for x in obj]
+    if isinstance(obj, (np.ndarray, _Slot)):
+        if id(obj) not in memo:
+            memo[id(obj)] = (obj, swap(obj))  # the original kept alive: its id is not reused meanwhile
+        return memo[id(obj)][1]
+    names = getattr(type(obj), "loader_arrays", None)
+    if names is None:
+        return obj
+    if id(obj) not in memo:
+        twin = copy.copy(obj)
+        memo[id(obj)] = (obj, twin)
+        for name in names:
+            object.__setattr__(twin, name, _swap_arrays(getattr(obj, name), swap, memo))
+    return memo[id(obj)][1]
 
 
 def _room_in_shared_memory(nbytes: int) -> bool:

@@ -19,7 +19,7 @@ points, computed on the device once — for the first angle that asks — and re
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
@@ -37,6 +37,7 @@ class PointNormals:
     k: int
     max_distance: float
     _values: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    loader_arrays: ClassVar[tuple[str, ...]] = ("xyz",)  # what crosses from a loader worker in shared memory
 
     def on(self, device):
         """(N,) float32 tensor on `device`."""
@@ -65,6 +66,7 @@ class NormalLayer:
     width: int
     rows: int
     resize: str | None
+    loader_arrays: ClassVar[tuple[str, ...]] = ("pixel", "normals")
 
     def on(self, device):
         """The channel, (rows, width) float32 tensor on `device`."""

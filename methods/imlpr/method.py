@@ -344,6 +344,7 @@ class PendingImage:
     image: np.ndarray
     slots: tuple[int, ...]
     layer: Any
+    loader_arrays: ClassVar[tuple[str, ...]] = ("image", "layer")  # sent by a loader worker in shared memory
 
 
 def images_to_tensor(images: np.ndarray) -> torch.Tensor:

@@ -3,6 +3,9 @@ the user as themselves, and the yaw sweep's angles are extracted in one pass wit
 
 from __future__ import annotations
 
+import dataclasses
+from typing import ClassVar
+
 import numpy as np
 import pytest
 from engine_worlds import ToyL2, small_dataset
@@ -160,3 +163,66 @@ def test_worker_results_cross_as_one_tensor_only_when_they_can(monkeypatch):
         assert loader._shared(unchanged) is unchanged  # shapes differ, not arrays, no torch dtype, nothing
     monkeypatch.setattr(loader, "_room_in_shared_memory", lambda nbytes: False)
     assert loader._shared(images) is images  # /dev/shm too small: pickled as before
+
+
+@dataclasses.dataclass
+class Points:
+    xyz: np.ndarray
+    loader_arrays: ClassVar[tuple] = ("xyz",)
+
+
+@dataclasses.dataclass
+class Image:
+    image: np.ndarray
+    pixel: np.ndarray
+    points: Points
+    label: str
+    loader_arrays: ClassVar[tuple] = ("image", "pixel", "points")
+
+
+def test_objects_naming_their_arrays_cross_in_one_byte_tensor(monkeypatch):
+    """Prepared objects with `loader_arrays` (ImLPR's images with the normal channel left to the device) cross
+    as one shared-memory byte tensor: their arrays come back bit for bit in dtype and shape, and an object two
+    of them share (the yaw sweep's points) comes back as one object, sent once."""
+    import pickle
+    from multiprocessing.reduction import ForkingPickler
+
+    import torch.utils.data
+
+    from lprbench import loader
+
+    rng = np.random.default_rng(0)
+    points = Points(rng.normal(size=(101, 3)).astype(np.float32))
+    items = [Image(rng.normal(size=(4, 6, 3)).astype(np.float32), np.arange(101, dtype=np.int32) * (a + 1),
+                   points, f"angle {a}") for a in range(3)]
+    assert loader._shared(items) is items  # in the main process nothing crosses a pipe
+    monkeypatch.setattr(torch.utils.data, "get_worker_info", lambda: type("Info", (), {"num_workers": 2})())
+    packed = loader._shared(items)
+    assert isinstance(packed, loader._Packed) and packed.buffer.dtype == torch.uint8
+    assert packed.buffer.numel() < 3 * (4 * 6 * 3 * 4 + 101 * 4) + 101 * 3 * 4 + 16 * 7  # the points once
+    back = pickle.loads(ForkingPickler.dumps(packed)).unpacked()  # as the worker's queue sends it
+    assert back[0].points is back[1].points is back[2].points
+    for b, a in zip(back, items):
+        assert b.label == a.label and (b.image.dtype, b.pixel.dtype) == (np.float32, np.int32)
+        np.testing.assert_array_equal(b.image, a.image)
+        np.testing.assert_array_equal(b.pixel, a.pixel)
+        np.testing.assert_array_equal(b.points.xyz, points.xyz)
+    assert isinstance(items[0].image, np.ndarray) and items[0].points is points  # the worker's own untouched
+    assert loader._shared([items[0], "a scan"])[1] == "a scan"  # not every item names its arrays: pickled
+    monkeypatch.setattr(loader, "_room_in_shared_memory", lambda nbytes: False)
+    assert loader._shared(items) is items  # /dev/shm too small: pickled as before
+
+
+def test_device_normals_in_workers_give_the_serial_descriptors(dataset, tmp_path):
+    """ImLPR with normals=device, the yaw sweep's angles prepared in a worker and sent packed: the descriptors
+    of workers=0."""
+    method = create_method("imlpr", {"preset": "helipr-ouster-accumulated", "channels": "range,normal",
+                                     "normals": "device", "weights": "random",
+                                     "backbone": "tiny", "num_clusters": "8", "cluster_dim": "16",
+                                     "token_dim": "32", "batch_size": "3"})
+    small = small_dataset(sessions=1, samples=4)
+    serial = extract_rotations(method, small, [30.0, 200.0], cache=Cache(tmp_path / "a"), progress=False, workers=0)
+    overlapped = extract_rotations(method, small, [30.0, 200.0], cache=Cache(tmp_path / "b"), progress=False,
+                                   workers=1)
+    for angle in (30.0, 200.0):
+        np.testing.assert_array_equal(np.asarray(serial[angle].descriptors), np.asarray(overlapped[angle].descriptors))
