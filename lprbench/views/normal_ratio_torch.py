@@ -1,7 +1,8 @@
 """The exact normal ratio (lprbench.views.normal_ratio) in torch, k-NN included, so that it runs on a GPU.
 
 Same definition, same numbers up to k-NN ties (tested on the CPU against the NumPy path). All on the points'
-device, in float64, in tensor operations only (no per-point Python loop, no host round trip before the end):
+device, in float64, in tensor operations only (no per-point Python loop; nothing copied to the host before the
+end but a few scalars: the cloud's extent, the fallback counts):
   1. the exact k + 1 nearest of every point (`nearest_neighbours`). The points are sorted along a Morton
      (Z-order) curve and cut into chunks of CHUNK consecutive points, each with its axis-aligned box. Each
      query chunk takes the PRESELECT chunks whose boxes are nearest its own box (its own first); each of its
