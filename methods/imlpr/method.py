@@ -35,6 +35,7 @@ Weights (`--set weights=...`):
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 from pathlib import Path
 from typing import Any, ClassVar, Sequence
@@ -50,6 +51,8 @@ from lprbench.methods.learned import LearnedConfig, LearnedMethod, modules_prese
 from . import inputs as network_inputs
 from . import patches as patch_geometry
 from .network import ImLPRConfig, ImLPRNet
+
+log = logging.getLogger("lprbench.methods.imlpr")
 
 RELEASED_WEIGHTS_FILE = "ImLPR_default.pth"
 RANDOM_WEIGHTS = "random"
@@ -108,6 +111,9 @@ class ImLPR(LearnedMethod):
         device = resolve_device(config.device)
         if config.precision != "fp32" and device.type != "cuda":
             raise UsageError(f"precision={config.precision} needs a CUDA device (this run uses {device})")
+        if config.normals == "device" and device.type != "cuda":
+            log.warning("normals=device on %s: the normal ratio's torch k-NN runs there about 20x slower than "
+                        "normals=cpu, with the same values; it is meant for a GPU", device)
         # The effective weights (a resolved path, or None for an untrained network) are what gets recorded.
         config = dataclasses.replace(config, weights=_resolve_weights(config.weights))
         self._checkpoint = None

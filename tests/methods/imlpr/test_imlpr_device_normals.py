@@ -62,3 +62,11 @@ def test_the_setting_is_recorded_and_checked():
         ImLPRMethodConfig(normals="device", input="bev")
     with pytest.raises(UsageError, match="channels=reflectivity,range"):
         ImLPRMethodConfig(normals="device", channels="reflectivity,range")
+
+
+def test_a_cpu_device_is_warned_about(caplog):
+    with caplog.at_level("WARNING", logger="lprbench.methods.imlpr"):
+        ImLPR(ImLPRMethodConfig(**TINY))
+        assert not caplog.records
+        ImLPR(ImLPRMethodConfig(**TINY, normals="device"))
+    assert "normals=device on cpu" in caplog.text and "20x slower" in caplog.text
