@@ -175,13 +175,8 @@ def _neighbourhoods_of_leaves(X, Y, Z, left, right, parent, start, end, lo, hi, 
                 dx, dy, dz = X[j] - X[q], Y[j] - Y[q], Z[j] - Z[q]
                 d2[base + c], found[base + c] = dx * dx + dy * dy + dz * dz, j
             slot = _farthest_slot(d2, base, m)
-            qx, qy, qz = X[q], Y[q], Z[q]
-            for j in range(hs + m, he):
-                dx, dy, dz = X[j] - qx, Y[j] - qy, Z[j] - qz
-                dd = dx * dx + dy * dy + dz * dz
-                if dd < d2[slot]:
-                    d2[slot], found[slot] = dd, j
-                    slot = _farthest_slot(d2, base, m)
+            if d2[slot] > 0.0:  # else k + 1 twins already: nothing can come nearer (spares piles of duplicates)
+                slot = _scan(X, Y, Z, hs + m, he, X[q], Y[q], Z[q], d2, found, base, m, slot, buffer)
             slots[q - s] = slot
             bound2 = max(bound2, d2[slot])
         # 2. the leaves outside home whose boxes lie within the bound of this leaf's box, nearest first
