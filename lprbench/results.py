@@ -39,7 +39,7 @@ from lprbench.locks import pid_alive
 LOG = logging.getLogger("lprbench.results")
 
 # distributions whose versions are recorded when installed (torch-family only when already imported)
-_PACKAGES = ("numpy", "scipy", "pandas", "faiss-cpu", "open3d", "opencv-python-headless", "tqdm")
+_PACKAGES = ("numpy", "scipy", "pandas", "faiss-cpu", "open3d", "opencv-python-headless", "numba", "tqdm")
 _IMPORTED_PACKAGES = {"torch": "torch", "torchvision": "torchvision", "timm": "timm", "safetensors": "safetensors"}
 
 

@@ -70,6 +70,7 @@ def test_run_writes_a_complete_run_folder(dataset, dirs):
     assert all(p["positives"] == "distance" for p in metrics["pairs"])
     assert config["method"]["method"] == "toy" and config["method"]["config"]["bins"] == 16
     assert config["datasets"][0]["hash"] == dataset.hash and config["versions"]["lprbench"]
+    assert config["versions"]["numba"]  # it compiles the normal ratio's k-NN
     assert config["descriptors"][0]["key"] and Path(config["descriptors"][0]["path"]).is_dir()
     assert (folder / "records" / "s0__s0" / "pair.json").is_file()
     assert "command: test" in (folder / "run.log").read_text()
