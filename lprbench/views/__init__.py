@@ -6,7 +6,9 @@
     from lprbench.views.bev import BEVConfig, bev_image
     bev = bev_image(scan, BEVConfig())                    # (201, 201) float32 in [0, 255]
 
-Modules: range_image (ImLPR's range-image view, RIV), normal_ratio (its third channel), resize (OpenCV's
+Modules: range_image (ImLPR's range-image view, RIV), normal_ratio (its third channel), neighbourhoods (the
+exact k-NN behind it, compiled by numba), normal_ratio_torch (the same channel in torch, for a GPU),
+deferred_normals (the range image with that channel left to a torch device), resize (OpenCV's
 INTER_AREA / INTER_LINEAR, as the released code), presets (one per dataset format, "released" or "lprbench"
 values), bev (BEVPlace's bird's-eye view), yaw (the rotation of the yaw sweep, and range images of a scan at
 several yaw angles with the exact normal ratio computed once).
