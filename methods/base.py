@@ -18,6 +18,7 @@ import numpy as np
 
 from lprbench.config import from_overrides as config_from_overrides
 from lprbench.data.types import Scan
+from lprbench.errors import UsageError
 
 INPUTS = ("points", "range_image", "bev")
 
@@ -126,9 +127,10 @@ class Method(abc.ABC):
 
     def local_features(self, scans: Sequence[Scan]) -> list[LocalFeatures]:
         """Per-scan local features for geometric re-ranking, computed from the scans as describe() sees
-        them. Methods without them never get here (`has_local_features`: the pipeline refuses the re-ranker
-        first), so reaching this is a bug."""
-        raise NotImplementedError(f"{self.name} has no local features")
+        them. A method gives them by overriding this (`has_local_features`); the pipeline refuses a re-ranker
+        that needs them before any work, and any other caller gets the same refusal here."""
+        raise UsageError(f"{self.name} gives no per-scan local features (imlpr does): nothing to re-rank "
+                         "geometrically")
 
     @property
     def descriptor_dim(self) -> int | None:

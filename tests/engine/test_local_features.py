@@ -57,3 +57,5 @@ def test_patch_reranking_is_refused_where_no_local_features_exist(tmp_path):
 
 def test_a_method_gives_local_features_exactly_when_it_implements_them():
     assert ToyLocal().has_local_features and not ToyL2().has_local_features
+    with pytest.raises(UsageError, match="gives no per-scan local features"):
+        ToyL2().local_features([])
